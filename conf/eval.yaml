@@ -1,0 +1,21 @@
+# mtorch-eval: methods x grids x trials. Fields: mtorch/config.py (EvalConfig).
+#   mtorch-eval methods=[nearest,nearest_one] trials=20
+#   mtorch-eval grid@grids.B=train_cell            # swap a grid for another
+defaults:
+  - eval_schema
+  - env: transport
+  - method@method_defs.ours: ours
+  - method@method_defs.local: local
+  - method@method_defs.nocom: nocom
+  - method@method_defs.nodynamics: nodynamics
+  - method@method_defs.nearest: nearest
+  - method@method_defs.one: one
+  - method@method_defs.nearest_one: nearest_one
+  - method@method_defs.handset: handset
+  - grid@grids.A: a
+  - grid@grids.B: b
+  - _self_
+
+env:
+  horizon: 600
+methods: [nearest, one, nearest_one, handset]

@@ -1,0 +1,3 @@
+# Ours without global communication (σ = 0).
+defaults: [ours, _self_]
+global_comm: false

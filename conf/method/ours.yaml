@@ -1,0 +1,5 @@
+# The structured policy of SPEC §2, trained. Fields: mtorch/config.py (MethodConfig).
+defaults:
+  - method_schema
+  - _self_
+policy: learned

@@ -1,0 +1,5 @@
+"""The transport environment (SPEC §1–2)."""
+
+from mtorch.envs.transport import TransportConfig, TransportEnv
+
+__all__ = ["TransportConfig", "TransportEnv"]

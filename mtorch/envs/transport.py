@@ -1,0 +1,569 @@
+"""Cooperative transport with event-triggered priority sharing (SPEC §1–2).
+
+``n_robots`` robots carry ``n_objects`` objects of unobserved mass (1 or 3 kg) to goals on a circle.
+Every step (one 1 s selection period) each robot selects one object; an object moves towards its
+goal while the robots in contact that selected it have enough load capacity. In ``"priority"`` mode
+the action sets reference priorities ``c`` and the send/listen gates ``α, β`` of the priority
+dynamics (SPEC §2) and the robot selects the object of highest priority; in ``"select"`` mode the
+action is the selected object itself (for scripted policies). Every method of SPEC §3 is a choice
+of :class:`TransportConfig` flags, never a code path of its own.
+
+The environment is batched over ``num_envs`` independent scenarios. Keys and shapes (``B`` =
+``num_envs``, ``N`` robots, ``M`` objects, ``K`` neighbours)::
+
+    ("agents", "observation")   [B, N, obs_dim]  float   local observation o_i (SPEC §2)
+    ("agents", "action")        [B, N, K + 2]    float   (c_1..c_K, α, β) in [0, 1]   ("priority")
+                                [B, N, 1]        int64   selected object index          ("select")
+    ("agents", "reward")        [B, N, 1]        float   shared reward r = R1 + λ R2 terms
+    ("agents", "position")      [B, N, 2]        float   robot positions (m)
+    ("agents", "phi")           [B, N, M]        float   priority vectors φ_i
+    ("agents", "selection")     [B, N, 1]        int64   l*_i of the last period
+    ("agents", "sends")         [B, N, 1]        bool    d_i of the last period
+    ("agents", "listens")       [B, N, 1]        bool    σ_i of the last period
+    ("agents", "stuck_time")    [B, N, 1]        float   s at a selected object that does not move
+    ("objects", "position")     [B, M, 2]        float   object positions (m)
+    ("objects", "velocity")     [B, M, 2]        float   mean velocity over the last period (m/s)
+    ("objects", "mass")         [B, M, 1]        float   kg (never in the observation)
+    ("objects", "delivered")    [B, M, 1]        bool
+    ("info", "r1"), ("info", "r2"), ("info", "n_moving")  [B, 1]  the two reward terms, and the
+                                                     number of objects that moved in the period
+    "done", "terminated", "truncated"  [B, 1]  terminated when every object is delivered,
+                                                truncated at ``horizon`` steps
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+ACTION_MODES = ("priority", "select")
+_CONTACT_EPS = 1e-5  # m; absorbs rounding when a robot stops exactly at the contact radius
+
+
+@dataclass
+class TransportConfig:
+    """The task, its physics and the method variant. Defaults are the SPEC's training setting."""
+
+    n_robots: int = 3
+    """N, number of robots."""
+    n_objects: int = 6
+    """M, number of objects."""
+    n_neighbours: int = 2
+    """K, nearest other robots and nearest undelivered objects each robot observes."""
+    heavy_prob: float = 0.5
+    """P, probability that an object is heavy."""
+    light_mass: float = 1.0
+    """Mass of a light object (kg)."""
+    heavy_mass: float = 3.0
+    """Mass of a heavy object (kg)."""
+    capacity: float = 1.0
+    """Load capacity of one robot (kg)."""
+    arena_low: float = 2.0
+    """Lower corner of the square where robots and objects start (m)."""
+    arena_high: float = 8.0
+    """Upper corner of the square where robots and objects start (m)."""
+    goal_center: list[float] = field(default_factory=lambda: [5.0, 5.0])
+    """Centre of the circle the goals lie on (m)."""
+    goal_radius: float = 4.0
+    """Radius of that circle (m); goal l sits at angle 2πl/M."""
+    robot_speed: float = 0.25
+    """Speed of a robot travelling to its selected object (m/s)."""
+    object_speed: float = 0.25
+    """Speed of an object being carried to its goal (m/s)."""
+    contact_radius: float = 0.2
+    """Distance at which a robot is at its object and stops (m)."""
+    delivery_tolerance: float = 0.05
+    """δ: an object closer than this to its goal is delivered (m)."""
+    period: float = 1.0
+    """Selection period, the duration of one environment step (s)."""
+    substeps: int = 10
+    """Euler sub-steps per period, for the priorities and for the physics."""
+    horizon: int = 150
+    """Steps before the episode is truncated (150 in training, 600 in evaluation)."""
+    k_phi: float = 0.2
+    """Gain of the first-order priority dynamics (1/s)."""
+    motion_weight: float = 0.25
+    """λ, weight of the object-motion term R2 in the reward (s/m); see docs/design.md."""
+    global_comm: bool = True
+    """Robots may listen to broadcast priorities (σ can be 1). False gives Local."""
+    observe_priorities: bool = True
+    """Priorities (own and neighbours') are part of the observation. False gives No-com."""
+    priority_dynamics: bool = True
+    """First-order lag towards c. False sets φ = c on the K objects at once (No-dynamics)."""
+    action_mode: str = "priority"
+    """"priority": action is (c, α, β). "select": action is the object index (scripted)."""
+
+    def __post_init__(self) -> None:
+        positive = ("light_mass", "heavy_mass", "capacity", "robot_speed", "object_speed")
+        positive += ("delivery_tolerance", "period", "goal_radius")
+        for name in positive:
+            _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
+        for name in ("n_robots", "n_objects", "n_neighbours", "substeps", "horizon"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and value >= 1, name, value, "must be an integer >= 1")
+        _require(0.0 <= self.heavy_prob <= 1.0, "heavy_prob", self.heavy_prob, "must be in [0, 1]")
+        for name in ("contact_radius", "k_phi", "motion_weight"):
+            _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
+        _require(self.arena_low < self.arena_high, "arena_high", self.arena_high,
+                 f"must exceed arena_low={self.arena_low}")
+        _require(len(self.goal_center) == 2, "goal_center", self.goal_center, "must be [x, y]")
+        _require(self.action_mode in ACTION_MODES, "action_mode", self.action_mode,
+                 f"must be one of {ACTION_MODES}")
+        # Explicit Euler on the priority ODE stays a convex combination (so inside [0, 1] and
+        # free of oscillation) only while the largest rate times the sub-step is at most 1.
+        rate = self.k_phi * (1 + self.n_robots) * self.dt
+        _require(rate <= 1.0, "substeps", self.substeps,
+                 f"is too few: k_phi*(1+n_robots)*period/substeps = {rate:.3f} > 1")
+
+    @property
+    def dt(self) -> float:
+        """Length of one sub-step (s)."""
+        return self.period / self.substeps
+
+    @property
+    def obs_dim(self) -> int:
+        """Size of o_i; depends on K and the variant only, so one actor runs any N and M."""
+        k = self.n_neighbours
+        phi = k if self.observe_priorities else 0
+        return 2 + phi + k * (2 + phi + 1) + k * (2 + 2 + 2 + 1)
+
+    @property
+    def action_dim(self) -> int:
+        """Width of the action: (c_1..c_K, α, β) or one object index."""
+        return self.n_neighbours + 2 if self.action_mode == "priority" else 1
+
+
+def _require(ok: bool, name: str, value, why: str) -> None:
+    if not ok:
+        raise ValueError(f"env.{name}={value!r} {why}")
+
+
+# --------------------------------------------------------------------------------------------
+# Pure kernels. None mutates its inputs; none loops over scenarios or robots.
+# --------------------------------------------------------------------------------------------
+
+
+def length(v: torch.Tensor) -> torch.Tensor:
+    """Euclidean length over the last axis of size 2 (faster than ``norm`` for 2-vectors)."""
+    return torch.hypot(v[..., 0], v[..., 1])
+
+
+def goal_positions(cfg: TransportConfig, device: torch.device) -> torch.Tensor:
+    """Goals evenly spaced on the circle, goal l at angle 2πl/M. Returns [M, 2] (m)."""
+    angle = 2 * math.pi * torch.arange(cfg.n_objects, device=device) / cfg.n_objects
+    center = torch.tensor(cfg.goal_center, device=device)
+    return center + cfg.goal_radius * torch.stack([angle.cos(), angle.sin()], -1)
+
+
+def sample_scenarios(
+    cfg: TransportConfig, num: int, generator: torch.Generator, device: torch.device
+) -> dict[str, torch.Tensor]:
+    """Initial robot and object positions uniform in Q and masses drawn with P (SPEC §1).
+
+    Returns robot_pos [num, N, 2], object_pos [num, M, 2], mass [num, M].
+    """
+    span = cfg.arena_high - cfg.arena_low
+    n, m = cfg.n_robots, cfg.n_objects
+    robot_pos = cfg.arena_low + span * torch.rand(num, n, 2, generator=generator, device=device)
+    object_pos = cfg.arena_low + span * torch.rand(num, m, 2, generator=generator, device=device)
+    heavy = torch.rand(num, m, generator=generator, device=device) < cfg.heavy_prob
+    mass = torch.where(heavy, cfg.heavy_mass, cfg.light_mass)
+    return {"robot_pos": robot_pos, "object_pos": object_pos, "mass": mass}
+
+
+def communication_gates(
+    alpha: torch.Tensor, beta: torch.Tensor, selected_moved: torch.Tensor, global_comm: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """d_i = [α_i > 0.5 and v_{l*_i} = 0], σ_i = [β_i > 0.5 and v_{l*_i} = 0] (SPEC §2).
+
+    alpha, beta [B, N] float; selected_moved [B, N] bool. Returns sends, listens [B, N] bool.
+    """
+    idle = ~selected_moved
+    sends = (alpha > 0.5) & idle
+    listens = (beta > 0.5) & idle & global_comm
+    return sends, listens
+
+
+def integrate_priorities(
+    phi: torch.Tensor,
+    reference: torch.Tensor,
+    pulled: torch.Tensor,
+    sends: torch.Tensor,
+    listens: torch.Tensor,
+    cfg: TransportConfig,
+) -> torch.Tensor:
+    """One period of the priority dynamics, with c, d and σ held fixed (SPEC §2).
+
+    dφ_i^l/dt = k_φ [l ∈ K_i] (c_i^l − φ_i^l) + σ_i Σ_j d_j k_φ (φ_j^l − φ_i^l)
+
+    phi, reference [B, N, M]; pulled [B, N, M] bool marks i's K objects (where c applies);
+    sends, listens [B, N] bool. Without ``priority_dynamics`` φ jumps to c on the K objects and
+    only the communication term is integrated. Returns the new φ [B, N, M] in [0, 1].
+    """
+    gain = cfg.k_phi * cfg.dt
+    if cfg.priority_dynamics:
+        pull = gain * pulled.to(phi.dtype)
+    else:
+        phi = torch.where(pulled, reference, phi)
+        pull = torch.zeros_like(phi)
+    d = sends.to(phi.dtype).unsqueeze(1)  # [B, 1, N]
+    listen = gain * listens.to(phi.dtype).unsqueeze(-1)  # [B, N, 1]
+    # One Euler sub-step, rearranged to φ ← keep·φ + drive + listen·(Σ_j d_j φ_j):
+    # keep = 1 − g(pull + σ Σ_j d_j), drive = g·pull·c, all held fixed over the period.
+    keep = 1.0 - pull - listen * d.sum(-1, keepdim=True)  # [B, N, M]
+    drive = pull * reference
+    for _ in range(cfg.substeps):
+        broadcast = torch.bmm(d, phi)  # Σ_j d_j φ_j, [B, 1, M]
+        phi = torch.addcmul(drive, keep, phi).addcmul_(listen, broadcast).clamp_(0.0, 1.0)
+    return phi
+
+
+def select_objects(phi: torch.Tensor, delivered: torch.Tensor) -> torch.Tensor:
+    """l*_i = argmax over undelivered l of φ_i^l, ties to the lowest index. Returns [B, N] int64.
+
+    phi [B, N, M]; delivered [B, M] bool. Once everything is delivered the choice is irrelevant.
+    """
+    return phi.masked_fill(delivered.unsqueeze(1), -1.0).argmax(-1)
+
+
+def physics_period(
+    robot_pos: torch.Tensor,
+    object_pos: torch.Tensor,
+    mass: torch.Tensor,
+    delivered: torch.Tensor,
+    selection: torch.Tensor,
+    goals: torch.Tensor,
+    cfg: TransportConfig,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Run the physics over one period with the selection held fixed (SPEC §1, [ours]).
+
+    robot_pos [B, N, 2]; object_pos [B, M, 2]; mass [B, M]; delivered [B, M] bool;
+    selection [B, N] int64; goals [M, 2]. A robot walks straight to its selected object and stops
+    at the contact radius; an object whose selecting robots in contact carry at least its mass
+    walks straight to its goal, without overshooting, and carries those robots with it.
+    Returns the new robot_pos, object_pos and delivered.
+    """
+    index = selection.unsqueeze(-1).expand(-1, -1, 2)  # [B, N, 2]
+    chosen = torch.nn.functional.one_hot(selection, cfg.n_objects).to(robot_pos.dtype)  # [B,N,M]
+    needed = mass / cfg.capacity - 1e-6  # robots in contact needed to move each object, [B, M]
+    robot_step, object_step = cfg.robot_speed * cfg.dt, cfg.object_speed * cfg.dt
+    reach = cfg.contact_radius + _CONTACT_EPS
+    for _ in range(cfg.substeps):
+        to_goal = goals - object_pos  # [B, M, 2]
+        goal_distance = length(to_goal)
+        delivered = delivered | (goal_distance < cfg.delivery_tolerance)
+        offset = object_pos.gather(1, index) - robot_pos  # [B, N, 2]
+        distance = length(offset)
+        contact = distance <= reach
+        crew = torch.bmm(contact.to(chosen.dtype).unsqueeze(1), chosen).squeeze(1)  # [B, M]
+        moving = (crew >= needed) & ~delivered
+        # Never overshoot: the last sub-step covers exactly the distance that is left.
+        advance = goal_distance.clamp(max=object_step) * moving
+        object_disp = to_goal * (advance / goal_distance.clamp_min(1e-9)).unsqueeze(-1)
+        object_pos = object_pos + object_disp
+        carried = contact & moving.gather(1, selection)  # [B, N]
+        approach = (distance - cfg.contact_radius).clamp(0.0, robot_step) * ~contact
+        walk = offset * (approach / distance.clamp_min(1e-9)).unsqueeze(-1)
+        robot_pos = robot_pos + torch.where(carried.unsqueeze(-1), object_disp.gather(1, index),
+                                            walk)
+    delivered = delivered | (length(goals - object_pos) < cfg.delivery_tolerance)
+    return robot_pos, object_pos, delivered
+
+
+def nearest_objects(
+    robot_pos: torch.Tensor, object_pos: torch.Tensor, delivered: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each robot's k nearest undelivered objects, nearest first.
+
+    Returns index [B, N, k] int64 and valid [B, N, k] bool; slots past the number of undelivered
+    objects are invalid and point at object 0.
+    """
+    distance = length(object_pos.unsqueeze(1) - robot_pos.unsqueeze(2))  # [B, N, M]
+    distance = distance.masked_fill(delivered.unsqueeze(1), math.inf)
+    return _k_smallest(distance, k)
+
+
+def nearest_robots(robot_pos: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each robot's k nearest other robots. Returns index, valid [B, N, k]."""
+    distance = length(robot_pos.unsqueeze(1) - robot_pos.unsqueeze(2))  # [B, N, N]
+    eye = torch.eye(robot_pos.shape[1], dtype=torch.bool, device=robot_pos.device)
+    return _k_smallest(distance.masked_fill(eye, math.inf), k)
+
+
+def _k_smallest(distance: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    available = min(k, distance.shape[-1])
+    value, index = distance.topk(available, dim=-1, largest=False, sorted=True)
+    if available < k:  # fewer candidates than slots: pad
+        pad = (0, k - available)
+        value = torch.nn.functional.pad(value, pad, value=math.inf)
+        index = torch.nn.functional.pad(index, pad, value=0)
+    valid = value.isfinite()
+    return index.masked_fill(~valid, 0), valid
+
+
+def observe(
+    robot_pos: torch.Tensor,
+    object_pos: torch.Tensor,
+    object_vel: torch.Tensor,
+    goals: torch.Tensor,
+    phi: torch.Tensor,
+    object_index: torch.Tensor,
+    object_valid: torch.Tensor,
+    cfg: TransportConfig,
+) -> torch.Tensor:
+    """Local observation o_i (SPEC §2). Returns [B, N, obs_dim].
+
+    Layout, feature by feature, slots nearest first: own position (absolute, 2); own φ of the K
+    objects (K); the K nearest robots' positions relative to i (2K), their φ of i's K objects (K·K)
+    and validity flags (K); the K objects' positions relative to i (2K), velocities (2K), goals
+    relative to i (2K) and validity flags (K). Priorities are left out without
+    ``observe_priorities``. Invalid slots are zero but for their flag.
+    """
+    batch, n, k = robot_pos.shape[0], cfg.n_robots, cfg.n_neighbours
+    robot_index, robot_valid = nearest_robots(robot_pos, k)  # [B, N, K]
+    rv, ov = robot_valid.unsqueeze(-1), object_valid.unsqueeze(-1)  # [B, N, K, 1]
+
+    def gather_rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        """table [B, R, F], index [B, N, K] -> [B, N, K, F]."""
+        flat = index.reshape(batch, -1, 1).expand(-1, -1, table.shape[-1])
+        return table.gather(1, flat).view(batch, n, k, table.shape[-1])
+
+    me = robot_pos.unsqueeze(2)  # [B, N, 1, 2]
+    robot_rel = (gather_rows(robot_pos, robot_index) - me) * rv
+    object_rel = (gather_rows(object_pos, object_index) - me) * ov
+    object_v = gather_rows(object_vel, object_index) * ov
+    goal_rel = (goals[object_index] - me) * ov  # [B, N, K, 2]
+    parts = [robot_pos]
+    if cfg.observe_priorities:
+        parts.append(phi.gather(2, object_index) * object_valid)  # [B, N, K]
+    parts.append(robot_rel.flatten(2))
+    if cfg.observe_priorities:
+        # neighbour j's priorities of i's K objects: [B, N, K(robots), K(objects)]
+        neighbour_phi = gather_rows(phi, robot_index).gather(
+            3, object_index.unsqueeze(2).expand(-1, -1, k, -1))
+        parts.append((neighbour_phi * rv * object_valid.unsqueeze(2)).flatten(2))
+    flags = robot_valid.to(robot_pos.dtype), object_valid.to(robot_pos.dtype)
+    parts += [flags[0], object_rel.flatten(2), object_v.flatten(2), goal_rel.flatten(2), flags[1]]
+    return torch.cat(parts, -1)
+
+
+# --------------------------------------------------------------------------------------------
+# The environment: a thin shell that keeps the state and calls the kernels.
+# --------------------------------------------------------------------------------------------
+
+
+class TransportEnv(EnvBase):
+    """Batched cooperative-transport environment; see the module docstring for keys and shapes.
+
+    Args:
+        cfg: the task, physics and method variant.
+        num_envs: number of independent scenarios simulated together.
+        device: where tensors live ("cpu" or "cuda").
+        seed: seed of the environment's own generator, which draws every initial state.
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self, cfg: TransportConfig, num_envs: int = 1, device: str = "cpu", seed: int = 0
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.goals = goal_positions(cfg, self.device)
+        self._make_specs()
+        self.rng = torch.Generator(device=self.device)
+        self.set_seed(seed)
+        self._state: TensorDict | None = None
+
+    def _make_specs(self) -> None:
+        cfg, n, m, k = self.cfg, self.cfg.n_robots, self.cfg.n_objects, self.cfg.n_neighbours
+        flag = dict(dtype=torch.bool)
+        self.full_observation_spec_unbatched = Composite(
+            agents=Composite(
+                observation=Unbounded((n, cfg.obs_dim)),
+                position=Unbounded((n, 2)),
+                phi=Bounded(0.0, 1.0, (n, m)),
+                selection=Categorical(m, (n, 1), dtype=torch.int64),
+                sends=Binary(1, (n, 1), **flag),
+                listens=Binary(1, (n, 1), **flag),
+                stuck_time=Unbounded((n, 1)),
+                shape=(n,),
+            ),
+            objects=Composite(
+                position=Unbounded((m, 2)),
+                velocity=Unbounded((m, 2)),
+                mass=Unbounded((m, 1)),
+                delivered=Binary(1, (m, 1), **flag),
+                shape=(m,),
+            ),
+            info=Composite(r1=Unbounded((1,)), r2=Unbounded((1,)), n_moving=Unbounded((1,))),
+        )
+        if cfg.action_mode == "priority":
+            action = Bounded(0.0, 1.0, (n, cfg.action_dim))
+        else:
+            action = Categorical(m, (n, 1), dtype=torch.int64)
+        self.full_action_spec_unbatched = Composite(agents=Composite(action=action, shape=(n,)))
+        self.full_reward_spec_unbatched = Composite(
+            agents=Composite(reward=Unbounded((n, 1)), shape=(n,))
+        )
+        self.full_done_spec_unbatched = Composite(
+            done=Categorical(2, (1,), dtype=torch.bool),
+            terminated=Categorical(2, (1,), dtype=torch.bool),
+            truncated=Categorical(2, (1,), dtype=torch.bool),
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng.manual_seed(int(seed) if seed is not None else torch.seed())
+
+    # -- state ----------------------------------------------------------------------------
+    def _initial_state(self) -> TensorDict:
+        cfg, b, n, m = self.cfg, self.num_envs, self.cfg.n_robots, self.cfg.n_objects
+        drawn = sample_scenarios(cfg, b, self.rng, self.device)
+        delivered = torch.zeros(b, m, dtype=torch.bool, device=self.device)
+        object_index, object_valid = nearest_objects(
+            drawn["robot_pos"], drawn["object_pos"], delivered, cfg.n_neighbours
+        )
+        zeros = dict(device=self.device)
+        return TensorDict(
+            robot_pos=drawn["robot_pos"],
+            object_pos=drawn["object_pos"],
+            mass=drawn["mass"],
+            delivered=delivered,
+            object_vel=torch.zeros(b, m, 2, **zeros),
+            moved=torch.zeros(b, m, dtype=torch.bool, **zeros),
+            phi=torch.zeros(b, n, m, **zeros),
+            selection=torch.zeros(b, n, dtype=torch.int64, **zeros),
+            sends=torch.zeros(b, n, dtype=torch.bool, **zeros),
+            listens=torch.zeros(b, n, dtype=torch.bool, **zeros),
+            stuck_time=torch.zeros(b, n, **zeros),
+            object_index=object_index,
+            object_valid=object_valid,
+            steps=torch.zeros(b, dtype=torch.int64, **zeros),
+            r1=torch.zeros(b, **zeros),
+            r2=torch.zeros(b, **zeros),
+            n_moving=torch.zeros(b, **zeros),
+            batch_size=[b],
+            device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        fresh = self._initial_state()
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None or self._state is None:
+            self._state = fresh
+        else:  # partial reset: one masked update, the other scenarios stay bit-identical
+            self._state = fresh.where(mask.reshape(-1), self._state)
+        return self._output(self._state, with_reward=False)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        cfg, s = self.cfg, self._state
+        action = tensordict.get(self.action_key)
+        if cfg.action_mode == "priority":
+            if torch.isnan(action).any():
+                raise ValueError(f"{self.action_key} contains NaN: {action[action.isnan()].numel()} "
+                                 "entries of the action are NaN")
+            phi, selection, sends, listens = self._decide(s, action.clamp(0.0, 1.0))
+        else:
+            selection = action.squeeze(-1)
+            bad = (selection < 0) | (selection >= cfg.n_objects)
+            if bad.any():
+                raise ValueError(f"{self.action_key} holds object indices outside "
+                                 f"[0, {cfg.n_objects - 1}]: {selection[bad].unique().tolist()}")
+            phi, sends, listens = s["phi"], torch.zeros_like(s["sends"]), s["listens"] & False
+        robot_pos, object_pos, delivered = physics_period(
+            s["robot_pos"], s["object_pos"], s["mass"], s["delivered"], selection, self.goals, cfg
+        )
+        displacement = object_pos - s["object_pos"]
+        moved = (displacement != 0).any(-1)  # [B, M]
+        newly = (delivered & ~s["delivered"]).sum(-1).to(phi.dtype)
+        speed = length(displacement) / cfg.period  # ‖v_l‖, [B, M]
+        target = object_pos.gather(1, selection.unsqueeze(-1).expand(-1, -1, 2))
+        at_object = length(target - robot_pos) <= cfg.contact_radius + _CONTACT_EPS
+        stuck = at_object & ~moved.gather(1, selection) & ~delivered.gather(1, selection)
+        object_index, object_valid = nearest_objects(
+            robot_pos, object_pos, delivered, cfg.n_neighbours
+        )
+        self._state = TensorDict(
+            robot_pos=robot_pos,
+            object_pos=object_pos,
+            mass=s["mass"],
+            delivered=delivered,
+            object_vel=displacement / cfg.period,
+            moved=moved,
+            phi=phi.masked_fill(delivered.unsqueeze(1), 0.0),
+            selection=selection,
+            sends=sends,
+            listens=listens,
+            stuck_time=torch.where(stuck, s["stuck_time"] + cfg.period, 0.0),
+            object_index=object_index,
+            object_valid=object_valid,
+            steps=s["steps"] + 1,
+            r1=newly,
+            r2=speed.sum(-1),
+            n_moving=moved.sum(-1).to(phi.dtype),
+            batch_size=s.batch_size,
+            device=self.device,
+        )
+        return self._output(self._state, with_reward=True)
+
+    def _decide(self, s: TensorDict, action: torch.Tensor):
+        """Steps 1–3 of SPEC §2's order: gates, priority integration, zeroing and selection."""
+        cfg, k = self.cfg, self.cfg.n_neighbours
+        reference_k, alpha, beta = action[..., :k], action[..., k], action[..., k + 1]
+        selected_moved = s["moved"].gather(1, s["selection"])
+        sends, listens = communication_gates(alpha, beta, selected_moved, cfg.global_comm)
+        index, valid = s["object_index"], s["object_valid"]
+        zeros = torch.zeros_like(s["phi"])
+        reference = zeros.scatter(2, index, reference_k * valid)  # c_i placed at its K objects
+        pulled = zeros.scatter(2, index, valid.to(zeros.dtype)).bool()
+        phi = integrate_priorities(s["phi"], reference, pulled, sends, listens, cfg)
+        phi = phi.masked_fill(s["delivered"].unsqueeze(1), 0.0)
+        return phi, select_objects(phi, s["delivered"]), sends, listens
+
+    def _output(self, s: TensorDict, with_reward: bool) -> TensorDict:
+        cfg, b = self.cfg, self.num_envs
+        all_delivered = s["delivered"].all(-1, keepdim=True)  # [B, 1]
+        truncated = (s["steps"] >= cfg.horizon).unsqueeze(-1) & ~all_delivered
+        observation = observe(s["robot_pos"], s["object_pos"], s["object_vel"], self.goals,
+                              s["phi"], s["object_index"], s["object_valid"], cfg)
+        agents = TensorDict(
+            observation=observation,
+            position=s["robot_pos"],
+            phi=s["phi"],
+            selection=s["selection"].unsqueeze(-1),
+            sends=s["sends"].unsqueeze(-1),
+            listens=s["listens"].unsqueeze(-1),
+            stuck_time=s["stuck_time"].unsqueeze(-1),
+            batch_size=[b, cfg.n_robots],
+            device=self.device,
+        )
+        if with_reward:
+            reward = s["r1"] + cfg.motion_weight * s["r2"]
+            agents.set("reward", reward[:, None, None].expand(-1, cfg.n_robots, 1))
+        return TensorDict(
+            agents=agents,
+            objects=TensorDict(
+                position=s["object_pos"],
+                velocity=s["object_vel"],
+                mass=s["mass"].unsqueeze(-1),
+                delivered=s["delivered"].unsqueeze(-1),
+                batch_size=[b, cfg.n_objects],
+                device=self.device,
+            ),
+            info=TensorDict(r1=s["r1"].unsqueeze(-1), r2=s["r2"].unsqueeze(-1),
+                            n_moving=s["n_moving"].unsqueeze(-1), batch_size=[b],
+                            device=self.device),
+            done=all_delivered | truncated,
+            terminated=all_delivered,
+            truncated=truncated,
+            batch_size=[b],
+            device=self.device,
+        )

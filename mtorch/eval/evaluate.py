@@ -1,0 +1,109 @@
+"""Evaluation protocol of SPEC §4: trials of a method in a cell, and the grids of cells.
+
+A cell's trials run as one batched environment (``num_envs = trials``) seeded with the same seed for
+every method, so every method faces the same initial states.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pandas as pd
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import step_mdp
+from tqdm import tqdm
+
+from mtorch.config import EvalConfig, MethodConfig
+from mtorch.envs import TransportConfig, TransportEnv
+from mtorch.modules import make_policy
+
+COLUMNS = ["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
+
+
+@torch.no_grad()
+def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, torch.Tensor]:
+    """Roll ``policy`` from a fresh reset until every trial is done or the horizon is reached.
+
+    Returns per trial ([num_envs] each): ``success`` (bool), ``completion_time`` (s, NaN where
+    not every object was delivered) and ``parallel_time`` (s during which two or more objects
+    moved at once, up to completion).
+    """
+    period = env.cfg.period
+    td = env.reset()
+    finished = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
+    success = torch.zeros_like(finished)
+    completion = torch.full((env.num_envs,), math.nan, device=env.device)
+    parallel = torch.zeros(env.num_envs, device=env.device)
+    for step in range(env.cfg.horizon):
+        td = env.step(policy(td))
+        after = td.get("next")
+        parallel += ((after.get(("info", "n_moving")).squeeze(-1) >= 2) & ~finished) * period
+        delivered_now = after.get("terminated").squeeze(-1) & ~finished
+        completion = torch.where(delivered_now, (step + 1) * period, completion)
+        success |= delivered_now
+        finished |= after.get("done").squeeze(-1)
+        if finished.all():
+            break
+        td = _next_step(env, td)
+    return {"success": success, "completion_time": completion, "parallel_time": parallel}
+
+
+def _next_step(env: TransportEnv, td: TensorDictBase) -> TensorDictBase:
+    # keep_other carries the policies' memory keys (e.g. Nearest-one's lock) to the next step
+    return step_mdp(td, keep_other=True, exclude_action=True, action_keys=env.action_keys,
+                    reward_keys=env.reward_keys, done_keys=env.done_keys)
+
+
+def summarize(trials: dict[str, torch.Tensor]) -> dict[str, float]:
+    """SR, and TT and t_a over the successful trials (NaN where none succeeded)."""
+    success = trials["success"]
+    if not success.any():
+        return {"SR": success.float().mean().item(), "TT": math.nan, "t_a": math.nan}
+    return {
+        "SR": success.float().mean().item(),
+        "TT": trials["completion_time"][success].mean().item(),
+        "t_a": trials["parallel_time"][success].mean().item(),
+    }
+
+
+def evaluate_cell(
+    env_cfg: TransportConfig,
+    method: MethodConfig,
+    trials: int,
+    seed: int,
+    policy: TensorDictModuleBase,
+    device: str = "cpu",
+) -> dict[str, float]:
+    """SR, TT and t_a of ``policy`` (acting as ``method``) over ``trials`` trials of one cell."""
+    env = TransportEnv(method.env_config(env_cfg), num_envs=trials, device=device, seed=seed)
+    return summarize(run_trials(env, policy))
+
+
+def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFrame:
+    """Every method of ``cfg.methods`` in every cell of every grid; one row per cell x method x
+    training seed (scripted methods have no seed). Writes the tables into ``output_dir``."""
+    jobs = [(grid, cell, name) for grid, spec in cfg.grids.items() for cell in spec.cells()
+            for name in cfg.methods]
+    rows = []
+    for grid, (n, m, p), name in tqdm(jobs, desc="eval", unit="cell", leave=False):
+        method = cfg.method_defs[name]
+        env_cfg = dataclasses.replace(cfg.env, n_robots=n, n_objects=m, heavy_prob=p)
+        seeds = cfg.train_seeds if method.policy == "learned" else [None]
+        for train_seed in seeds:
+            generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
+            policy = make_policy(name, method, method.env_config(env_cfg), generator=generator,
+                                 checkpoint_dir=cfg.checkpoint_dir, train_seed=train_seed,
+                                 device=cfg.device)
+            metrics = evaluate_cell(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
+            rows.append({"grid": grid, "N": n, "M": m, "P": p, "method": name,
+                         "seed": train_seed, "trials": cfg.trials, **metrics})
+    results = pd.DataFrame(rows, columns=COLUMNS).astype({"seed": "Int64"})
+    if output_dir is not None:
+        from mtorch.eval.tables import write_results
+
+        write_results(results, Path(output_dir))
+    return results

@@ -1,0 +1,27 @@
+"""Result tables: tidy CSV, Markdown and LaTeX, each written atomically."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from mtorch.io import atomic_write, atomic_write_text
+
+
+def write_results(results: pd.DataFrame, output_dir: Path) -> dict[str, Path]:
+    """Write ``results.csv``, ``results.md`` and ``results.tex`` into ``output_dir``."""
+    paths = {
+        "csv": atomic_write(output_dir / "results.csv",
+                            lambda tmp: results.to_csv(tmp, index=False, float_format="%.4g")),
+        "md": atomic_write_text(output_dir / "results.md",
+                                results.to_markdown(index=False, floatfmt=".3g") + "\n"),
+        "tex": atomic_write_text(output_dir / "results.tex", _latex(results)),
+    }
+    return paths
+
+
+def _latex(results: pd.DataFrame) -> str:
+    table = results.copy()
+    table["seed"] = table["seed"].astype("string").fillna("")
+    return table.to_latex(index=False, float_format="%.3g", na_rep="", escape=True)

@@ -1,0 +1,140 @@
+"""Scripted policies of SPEC §3 and §5, as TensorDict modules on the one transport environment.
+
+Nearest, One and Nearest-one act in the environment's ``"select"`` mode (the action is the object
+index per robot, ``[B, N, 1]``). Handset acts in ``"priority"`` mode with SPEC §5's hand-set action
+and tests the priority mechanism end to end. Policies that remember something between steps keep
+it in the tensordict under their own key; ``step_mdp(keep_other=True)`` carries it to the next step
+and its absence means "first step of the episode".
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from mtorch.envs.transport import nearest_objects
+
+ACTION = ("agents", "action")
+ROBOT_POS = ("agents", "position")
+OBJECT_POS = ("objects", "position")
+DELIVERED = ("objects", "delivered")
+
+
+def _nearest(td: TensorDictBase) -> torch.Tensor:
+    """Index of each robot's nearest undelivered object, [B, N]."""
+    index, _ = nearest_objects(td.get(ROBOT_POS), td.get(OBJECT_POS), _delivered(td), 1)
+    return index[..., 0]
+
+
+def _delivered(td: TensorDictBase) -> torch.Tensor:
+    return td.get(DELIVERED).squeeze(-1)  # [B, M]
+
+
+class NearestPolicy(TensorDictModuleBase):
+    """Every robot selects its nearest undelivered object, every step."""
+
+    action_mode = "select"
+
+    def __init__(self, generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED]
+        self.out_keys = [ACTION]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        return td.set(ACTION, _nearest(td).unsqueeze(-1))
+
+
+class OnePolicy(TensorDictModuleBase):
+    """All robots select the same object, drawn at random among the undelivered ones, and a new
+    one once it is delivered. Remembers the object under ``"one_target"`` ([B, 1])."""
+
+    action_mode = "select"
+    memory_key = "one_target"
+
+    def __init__(self, generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.generator = generator
+        self.in_keys = [DELIVERED]
+        self.out_keys = [ACTION, self.memory_key]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        delivered = _delivered(td)  # [B, M]
+        target = td.get(self.memory_key, None)
+        # weights over undelivered objects; once all are delivered any choice will do
+        weights = (~delivered).float() + delivered.all(-1, keepdim=True).float()
+        drawn = torch.multinomial(weights, 1, generator=self.generator)  # [B, 1]
+        if target is None:
+            target = drawn
+        else:
+            target = torch.where(delivered.gather(1, target), drawn, target)
+        td.set(self.memory_key, target)
+        n_robots = td.get(ROBOT_POS).shape[-2]
+        return td.set(ACTION, target.unsqueeze(1).expand(-1, n_robots, 1))
+
+
+class NearestOnePolicy(TensorDictModuleBase):
+    """Nearest, but a robot stuck for at least ``stuck_threshold`` s (at its selected object, which
+    does not move) switches to the object of the robot stuck the longest (ties: lowest index) and
+    keeps it until it is delivered or the same rule switches it again (SPEC §3). Remembers the
+    kept object per robot under ``("agents", "lock")`` ([B, N, 1], -1 for none)."""
+
+    action_mode = "select"
+    memory_key = ("agents", "lock")
+
+    def __init__(self, stuck_threshold: float = 1.0, generator: torch.Generator | None = None):
+        super().__init__()
+        self.stuck_threshold = stuck_threshold
+        self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED, ("agents", "stuck_time"),
+                        ("agents", "selection")]
+        self.out_keys = [ACTION, self.memory_key]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        delivered = _delivered(td)
+        stuck_time = td.get(("agents", "stuck_time")).squeeze(-1)  # [B, N]
+        selection = td.get(("agents", "selection")).squeeze(-1)  # [B, N]
+        lock = td.get(self.memory_key, None)
+        lock = torch.full_like(selection, -1) if lock is None else lock.squeeze(-1)
+        lock = torch.where((lock >= 0) & ~delivered.gather(1, lock.clamp_min(0)), lock, -1)
+        leader = stuck_time.argmax(-1, keepdim=True)  # longest stuck, first index on ties
+        stuck = stuck_time >= self.stuck_threshold
+        lock = torch.where(stuck, selection.gather(1, leader), lock)
+        action = torch.where(lock >= 0, lock, _nearest(td))
+        td.set(self.memory_key, lock.unsqueeze(-1))
+        return td.set(ACTION, action.unsqueeze(-1))
+
+
+class HandsetPolicy(TensorDictModuleBase):
+    """SPEC §5's hand-set priority action: c = (1.0, 0.5, 0, ...) for the nearest objects, α = β = 1,
+    and, while the robot's selected object does not move, c equal to its own current priorities
+    (no pull towards c), so a stuck group converges on one object through communication."""
+
+    action_mode = "priority"
+
+    def __init__(self, n_neighbours: int = 2, generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.n_neighbours = n_neighbours
+        self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED, ("agents", "phi"),
+                        ("agents", "selection"), ("objects", "velocity")]
+        self.out_keys = [ACTION]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        k = self.n_neighbours
+        delivered = _delivered(td)
+        index, valid = nearest_objects(td.get(ROBOT_POS), td.get(OBJECT_POS), delivered, k)
+        own = td.get(("agents", "phi")).gather(2, index)  # [B, N, K]
+        ladder = torch.tensor([1.0, 0.5] + [0.0] * max(k - 2, 0), device=own.device)[:k]
+        speed = td.get(("objects", "velocity")).abs().sum(-1)  # [B, M]
+        selected_moves = speed.gather(1, td.get(("agents", "selection")).squeeze(-1)) > 0
+        reference = torch.where(selected_moves.unsqueeze(-1), ladder * valid, own)
+        gates = torch.ones(*reference.shape[:-1], 2, device=own.device)
+        return td.set(ACTION, torch.cat([reference, gates], -1))
+
+
+SCRIPTED = {
+    "nearest": NearestPolicy,
+    "one": OnePolicy,
+    "nearest_one": NearestOnePolicy,
+    "handset": HandsetPolicy,
+}
+"""Scripted policies by the ``policy`` name a method config gives."""
