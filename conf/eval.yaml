@@ -19,3 +19,10 @@ defaults:
 env:
   horizon: 600
 methods: [nearest, one, nearest_one, handset]
+
+hydra:
+  run:
+    dir: outputs/eval/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: outputs/eval-sweep/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}

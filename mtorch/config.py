@@ -99,6 +99,9 @@ class EvalConfig:
     """Learned methods load ``<checkpoint_dir>/<method>/seed<k>.pt``."""
     device: str = "cpu"
     """Where the evaluation runs."""
+    threads: int = 1
+    """Torch intra-op threads. Evaluation batches are small, and one thread is fastest for them
+    (and leaves the other cores to parallel jobs; more threads than free cores is much slower)."""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -110,12 +113,139 @@ class EvalConfig:
             raise ValueError("grids is empty: give at least one grid of cells")
 
 
+@dataclass
+class AlgoConfig:
+    """MADDPG from torchrl parts. Starting point: the study's settings (SPEC §2)."""
+
+    num_envs: int = 256
+    """Scenarios collected in parallel (one batched env)."""
+    collect_steps: int = 16
+    """Env steps per scenario in each collected batch (frames per batch = num_envs x this)."""
+    total_frames: int = 30_000_000
+    """Frames (scenario steps) to collect; the study's 2e5 episodes x 150 steps = 3e7."""
+    init_random_frames: int = 50_000
+    """Frames collected before the first update."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity (transitions)."""
+    batch_size: int = 1024
+    """Transitions per update."""
+    updates_per_batch: int = 4
+    """Optimiser steps per collected batch (the update-to-data ratio)."""
+    gamma: float = 0.99
+    """Discount."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
+    tau: float = 0.005
+    """Soft target update rate (torchrl SoftUpdate)."""
+    max_grad_norm: float = 10.0
+    """Gradient clipping norm, actor and critic."""
+    depth: int = 4
+    """Hidden layers, actor and critic."""
+    num_cells: int = 64
+    """Units per hidden layer."""
+    sigma_init: float = 0.3
+    """Std of the additive Gaussian exploration noise at the start."""
+    sigma_end: float = 0.05
+    """Std of the exploration noise after annealing."""
+    anneal_frames: int = 15_000_000
+    """Frames over which the noise std is annealed from sigma_init to sigma_end."""
+    warm_start: str = "none"
+    """"none", or "handset": behaviour-clone SPEC §5's hand-set policy before MADDPG."""
+    warm_start_frames: int = 200_000
+    """Frames of hand-set rollouts used for the behaviour-cloning warm start."""
+    bc_weight: float = 0.0
+    """Weight of a behaviour-cloning term that pulls the actor towards the hand-set action on
+    replayed observations (as in TD3+BC); 0 turns it off."""
+    bc_anneal_frames: int = 0
+    """Frames over which bc_weight decays linearly to 0; 0 keeps it constant."""
+    critic_warmup_frames: int = 0
+    """Frames during which only the critic is updated (lets it learn the warm-started policy's
+    value before its gradient steers the actor)."""
+
+    def __post_init__(self) -> None:
+        positive = ("num_envs", "collect_steps", "total_frames", "buffer_size", "batch_size",
+                    "depth", "num_cells", "anneal_frames")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")
+        for name in ("init_random_frames", "updates_per_batch", "warm_start_frames",
+                     "critic_warmup_frames", "bc_weight", "bc_anneal_frames"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
+        if not 0 <= self.gamma <= 1:
+            raise ValueError(f"algo.gamma={self.gamma!r} must be in [0, 1]")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"algo.tau={self.tau!r} must be in (0, 1]")
+        if not self.sigma_init >= self.sigma_end >= 0:
+            raise ValueError(f"algo.sigma_end={self.sigma_end!r} must be in [0, sigma_init]")
+        if self.warm_start not in ("none", "handset"):
+            raise ValueError(f"algo.warm_start={self.warm_start!r} must be 'none' or 'handset'")
+
+    def bc_weight_at(self, frames: int) -> float:
+        """The behaviour-cloning weight after ``frames`` frames."""
+        if self.bc_anneal_frames == 0:
+            return self.bc_weight
+        return self.bc_weight * max(0.0, 1.0 - frames / self.bc_anneal_frames)
+
+    @property
+    def frames_per_batch(self) -> int:
+        """Frames in one collected batch."""
+        return self.num_envs * self.collect_steps
+
+
+@dataclass
+class TrainConfig:
+    """``mtorch-train``: one method, one seed."""
+
+    env: TransportConfig = field(default_factory=TransportConfig)
+    """Training task (SPEC: N=3, M=6, K=2, P=0.5, 150-step episodes)."""
+    method: MethodConfig = field(default_factory=MethodConfig)
+    """Which learned variant (ours, local, nocom, nodynamics)."""
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    """MADDPG hyperparameters."""
+    seed: int = 0
+    """Seed of everything random in the run."""
+    device: str = "cpu"
+    """Where the run trains."""
+    logger: str = "csv"
+    """torchrl logger backend: csv, tensorboard or wandb."""
+    eval_every: int = 1_000_000
+    """Frames between evaluations on held-out seeds at the training cell."""
+    eval_trials: int = 100
+    """Trials of each periodic evaluation."""
+    eval_horizon: int = 600
+    """Horizon of those trials (steps); SPEC §4 evaluates at 600 s."""
+    eval_seed: int = 1_000_003
+    """Seed of the held-out evaluation trials (never a training seed)."""
+    checkpoint_every: int = 1_000_000
+    """Frames between periodic checkpoints."""
+    resume: bool = False
+    """Continue from the run dir's last checkpoint if there is one."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    threads: int = 0
+    """Torch intra-op threads; 0 keeps torch's default (all cores)."""
+
+    def __post_init__(self) -> None:
+        if self.method.policy != "learned":
+            raise ValueError(f"method.policy={self.method.policy!r}: only learned methods train")
+        if self.logger not in ("csv", "tensorboard", "wandb"):
+            raise ValueError(f"logger={self.logger!r} must be csv, tensorboard or wandb")
+        for name in ("eval_every", "checkpoint_every", "eval_trials", "eval_horizon"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+
+
 def register_configs() -> None:
     """Put the schemas in Hydra's ConfigStore, for the YAMLs' ``defaults`` to name."""
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
     cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(group="algo", name="algo_schema", node=AlgoConfig)
     cs.store(group="env", name="transport_schema", node=TransportConfig)
     cs.store(group="method", name="method_schema", node=MethodConfig)
 

@@ -306,6 +306,21 @@ def _k_smallest(distance: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Ten
     return index.masked_fill(~valid, 0), valid
 
 
+def observation_layout(cfg: TransportConfig) -> dict[str, slice]:
+    """Where each feature of o_i sits along its last axis (see :func:`observe`)."""
+    k = cfg.n_neighbours
+    phi = cfg.observe_priorities
+    sizes = [("own_position", 2), ("own_priority", k if phi else 0), ("robot_position", 2 * k),
+             ("robot_priority", k * k if phi else 0), ("robot_valid", k),
+             ("object_position", 2 * k), ("object_velocity", 2 * k), ("goal_position", 2 * k),
+             ("object_valid", k)]
+    layout, start = {}, 0
+    for name, size in sizes:
+        layout[name] = slice(start, start + size)
+        start += size
+    return layout
+
+
 def observe(
     robot_pos: torch.Tensor,
     object_pos: torch.Tensor,
@@ -382,6 +397,7 @@ class TransportEnv(EnvBase):
         self.rng = torch.Generator(device=self.device)
         self.set_seed(seed)
         self._state: TensorDict | None = None
+        self._restored = False
 
     def _make_specs(self) -> None:
         cfg, n, m, k = self.cfg, self.cfg.n_robots, self.cfg.n_objects, self.cfg.n_neighbours
@@ -454,9 +470,23 @@ class TransportEnv(EnvBase):
             device=self.device,
         )
 
+    def snapshot(self) -> dict:
+        """Everything needed to continue these scenarios exactly: state and generator."""
+        return {"state": self._state.clone(), "rng": self.rng.get_state()}
+
+    def restore(self, snapshot: dict) -> None:
+        """Continue from ``snapshot``: the next full reset returns it instead of new scenarios
+        (so a collector built after a resume picks up where the interrupted run stopped)."""
+        self._state = snapshot["state"].to(self.device)
+        self.rng.set_state(snapshot["rng"])
+        self._restored = True
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        fresh = self._initial_state()
         mask = None if tensordict is None else tensordict.get("_reset", None)
+        if self._restored and mask is None:
+            self._restored = False
+            return self._output(self._state, with_reward=False)
+        fresh = self._initial_state()
         if mask is None or self._state is None:
             self._state = fresh
         else:  # partial reset: one masked update, the other scenarios stay bit-identical

@@ -86,6 +86,7 @@ def evaluate_cell(
 def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFrame:
     """Every method of ``cfg.methods`` in every cell of every grid; one row per cell x method x
     training seed (scripted methods have no seed). Writes the tables into ``output_dir``."""
+    torch.set_num_threads(cfg.threads)
     jobs = [(grid, cell, name) for grid, spec in cfg.grids.items() for cell in spec.cells()
             for name in cfg.methods]
     rows = []

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tensordict.nn import TensorDictModuleBase
 
@@ -28,4 +30,12 @@ def make_policy(
         return SCRIPTED[method.policy](generator=generator)
     from mtorch.modules.actor import load_actor
 
-    return load_actor(f"{checkpoint_dir}/{name}/seed{train_seed}.pt", env_cfg, device=device)
+    return load_actor(checkpoint_path(checkpoint_dir, name, train_seed), env_cfg, device=device)
+
+
+def checkpoint_path(checkpoint_dir: str | Path, name: str, train_seed: int | None) -> Path:
+    """The actor of ``name`` trained with ``train_seed``: a published ``<dir>/<name>/seed<k>.pt``,
+    or the selected actor of a training run dir, ``<dir>/<name>/seed<k>/checkpoints/best.pt``."""
+    published = Path(checkpoint_dir) / name / f"seed{train_seed}.pt"
+    run = Path(checkpoint_dir) / name / f"seed{train_seed}" / "checkpoints" / "best.pt"
+    return run if not published.is_file() and run.is_file() else published

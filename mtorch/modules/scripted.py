@@ -111,12 +111,13 @@ class HandsetPolicy(TensorDictModuleBase):
 
     action_mode = "priority"
 
-    def __init__(self, n_neighbours: int = 2, generator: torch.Generator | None = None) -> None:
+    def __init__(self, n_neighbours: int = 2, generator: torch.Generator | None = None,
+                 action_key=ACTION) -> None:
         super().__init__()
         self.n_neighbours = n_neighbours
         self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED, ("agents", "phi"),
                         ("agents", "selection"), ("objects", "velocity")]
-        self.out_keys = [ACTION]
+        self.out_keys = [action_key]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         k = self.n_neighbours
@@ -128,7 +129,7 @@ class HandsetPolicy(TensorDictModuleBase):
         selected_moves = speed.gather(1, td.get(("agents", "selection")).squeeze(-1)) > 0
         reference = torch.where(selected_moves.unsqueeze(-1), ladder * valid, own)
         gates = torch.ones(*reference.shape[:-1], 2, device=own.device)
-        return td.set(ACTION, torch.cat([reference, gates], -1))
+        return td.set(self.out_keys[0], torch.cat([reference, gates], -1))
 
 
 SCRIPTED = {

@@ -1,0 +1,126 @@
+"""The learned pieces of MADDPG (SPEC §2): the shared actor π(o_i) and the centralised critic.
+
+The actor is one MLP applied to every robot (parameters shared), so a network trained with N=3
+runs any N: :func:`load_actor` rebuilds it for the target env and loads the same weights.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.envs import EnvBase
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhDelta
+
+from mtorch.envs import TransportConfig
+
+OBS = ("agents", "observation")
+PARAM = ("agents", "param")
+OBS_ACTION = ("agents", "obs_action")
+Q_VALUE = ("agents", "state_action_value")
+
+
+class ObservationScale(nn.Module):
+    """Fixed affine scaling of o_i so that positions (0..10 m) and velocities (0..0.25 m/s)
+    enter the network at comparable sizes; a constant, not learned, so checkpoints are portable."""
+
+    def __init__(self, cfg: TransportConfig) -> None:
+        super().__init__()
+        from mtorch.envs.transport import observation_layout
+
+        scale = torch.ones(cfg.obs_dim)
+        shift = torch.zeros(cfg.obs_dim)
+        layout = observation_layout(cfg)
+        span = cfg.arena_high - cfg.arena_low
+        shift[layout["own_position"]] = (cfg.arena_low + cfg.arena_high) / 2
+        for name in ("own_position", "robot_position", "object_position", "goal_position"):
+            scale[layout[name]] = 2.0 / span
+        scale[layout["object_velocity"]] = 1.0 / max(cfg.object_speed, 1e-6)
+        self.register_buffer("shift", shift)
+        self.register_buffer("scale", scale)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.shift) * self.scale
+
+
+def make_actor(env: EnvBase, depth: int = 4, num_cells: int = 64) -> ProbabilisticActor:
+    """π(o_i) → a_i = (c, α, β) in [0, 1]: a shared MultiAgentMLP, tanh mapped to the action
+    bounds (TorchRL's TanhDelta). Sizes come from the env's specs."""
+    cfg: TransportConfig = env.cfg
+    obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
+    action_spec = env.full_action_spec_unbatched[env.action_key]
+    net = nn.Sequential(
+        ObservationScale(cfg),
+        MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=action_spec.shape[-1],
+                      n_agents=cfg.n_robots, centralized=False, share_params=True,
+                      depth=depth, num_cells=num_cells, activation_class=nn.ReLU),
+    )
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[OBS], out_keys=[PARAM]),
+        in_keys={"param": PARAM},
+        out_keys=[env.action_key],
+        spec=action_spec,
+        distribution_class=TanhDelta,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=False,
+    )
+
+
+def make_critic(env: EnvBase, depth: int = 4, num_cells: int = 64) -> TensorDictSequential:
+    """Q(o_1..o_N, a_1..a_N): a centralised MultiAgentMLP over every robot's observation and
+    action, linear output, written to ``("agents", "state_action_value")`` [*B, N, 1]."""
+    cfg: TransportConfig = env.cfg
+    obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
+    action_dim = env.full_action_spec_unbatched[env.action_key].shape[-1]
+    scale = ObservationScale(cfg)
+
+    def join(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.cat([scale(obs), 2.0 * action - 1.0], dim=-1)
+
+    return TensorDictSequential(
+        TensorDictModule(join, in_keys=[OBS, env.action_key], out_keys=[OBS_ACTION]),
+        TensorDictModule(
+            MultiAgentMLP(n_agent_inputs=obs_dim + action_dim, n_agent_outputs=1,
+                          n_agents=cfg.n_robots, centralized=True, share_params=True,
+                          depth=depth, num_cells=num_cells, activation_class=nn.ReLU),
+            in_keys=[OBS_ACTION], out_keys=[Q_VALUE],
+        ),
+    )
+
+
+def observation_signature(cfg: TransportConfig) -> dict:
+    """What an actor checkpoint must agree on with the env it acts in."""
+    return {"obs_dim": cfg.obs_dim, "n_neighbours": cfg.n_neighbours,
+            "observe_priorities": cfg.observe_priorities, "action_dim": cfg.action_dim}
+
+
+def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
+    """The actor of checkpoint ``path``, rebuilt for an env configured by ``env_cfg`` (any N, M).
+
+    Raises FileNotFoundError when there is no checkpoint, and ValueError when the checkpoint's
+    observation layout differs from the env's.
+    """
+    from mtorch.envs import TransportEnv
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no actor checkpoint at {path}: train it with mtorch-train, "
+                                "or point checkpoint_dir=... at a run's checkpoints")
+    saved = torch.load(path, map_location=device, weights_only=False)
+    check_signature(saved["signature"], env_cfg, path)
+    env = TransportEnv(env_cfg, num_envs=1, device=device)
+    arch = saved.get("architecture", {})
+    actor = make_actor(env, **arch).to(device)
+    actor.load_state_dict(saved["actor"])
+    return actor.eval()
+
+
+def check_signature(saved: dict, env_cfg: TransportConfig, path: str | Path) -> None:
+    """Fail clearly when a checkpoint was trained on another observation layout."""
+    expected = observation_signature(env_cfg)
+    diff = {k: (saved.get(k), v) for k, v in expected.items() if saved.get(k) != v}
+    if diff:
+        detail = ", ".join(f"{k}: checkpoint {a!r} vs env {b!r}" for k, (a, b) in diff.items())
+        raise ValueError(f"checkpoint {path} does not match the env's observation layout ({detail})")

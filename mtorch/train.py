@@ -1,0 +1,341 @@
+"""MADDPG training of the structured policy and its ablations (SPEC §2), from torchrl parts.
+
+``mtorch-train method=local seed=2`` (or ``python -m mtorch.train ...``) trains one method with
+one seed into its run dir: ``train/*.csv`` metrics (torchrl logger), ``checkpoints/last.pt``
+(everything, for ``resume=true``), ``checkpoints/actor.pt`` (the final actor, small) and
+``checkpoints/best.pt`` (the actor with the best held-out evaluation: highest SR, then lowest TT).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import AdditiveGaussianModule
+from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+from torchrl.record.loggers import get_logger
+from tqdm import tqdm
+
+from mtorch.config import CONF_DIR, TrainConfig, register_configs, to_typed
+from mtorch.envs import TransportEnv
+from mtorch.eval.evaluate import evaluate_cell
+from mtorch.io import atomic_write
+from mtorch.modules.actor import make_actor, make_critic, observation_signature
+from mtorch.modules.scripted import HandsetPolicy
+from mtorch.warm_start import clamp_target
+
+register_configs()
+
+EXPERT = ("agents", "expert_action")  # the hand-set action, target of the cloning term
+STORED_KEYS = [  # what a transition keeps in the replay buffer
+    ("agents", "observation"), ("agents", "action"), ("next", "agents", "observation"),
+    ("next", "agents", "reward"), ("next", "agents", "done"), ("next", "agents", "terminated"),
+    EXPERT,
+]
+
+
+def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
+    """Train ``cfg.method`` with MADDPG; returns the final metrics (``train/…``, ``eval/…``)."""
+    output_dir = Path(output_dir)
+    algo = cfg.algo
+    ckpt_dir = output_dir / "checkpoints"
+
+    # -- seeding ---------------------------------------------------------------------------
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    env_cfg = cfg.method.env_config(cfg.env)
+
+    # -- environments ------------------------------------------------------------------------
+    env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=cfg.device, seed=cfg.seed)
+
+    # -- modules ---------------------------------------------------------------------------
+    actor = make_actor(env, algo.depth, algo.num_cells).to(cfg.device)
+    critic = make_critic(env, algo.depth, algo.num_cells).to(cfg.device)
+    noise = AdditiveGaussianModule(
+        spec=env.full_action_spec_unbatched[env.action_key].to(cfg.device),
+        sigma_init=float(algo.sigma_init), sigma_end=float(algo.sigma_end),
+        annealing_num_steps=algo.anneal_frames, action_key=env.action_key, device=cfg.device,
+    )
+    explore = TensorDictSequential(actor, noise)
+
+    # -- loss and target updates -------------------------------------------------------------
+    loss = DDPGLoss(actor_network=actor, value_network=critic, delay_actor=True,
+                    delay_value=True, loss_function="l2")
+    loss.set_keys(state_action_value=("agents", "state_action_value"),
+                  reward=env.reward_key, done=("agents", "done"),
+                  terminated=("agents", "terminated"))
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
+    target_update = SoftUpdate(loss, tau=algo.tau)
+    optimisers = {
+        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(),
+                                  lr=algo.actor_lr),
+        "critic": torch.optim.Adam(loss.value_network_params.flatten_keys().values(),
+                                   lr=algo.critic_lr),
+    }
+
+    expert = HandsetPolicy(env_cfg.n_neighbours, action_key=EXPERT)
+    if algo.bc_weight > 0 and not env_cfg.observe_priorities:
+        raise ValueError("algo.bc_weight > 0 needs the priorities in the observation "
+                         f"(method {cfg.method} does not observe them)")
+
+    # -- buffer ----------------------------------------------------------------------------
+    buffer = ReplayBuffer(storage=LazyTensorStorage(algo.buffer_size, device=cfg.device),
+                          sampler=RandomSampler(), batch_size=algo.batch_size)
+
+    # -- resume, or warm start ---------------------------------------------------------------
+    counters = {"frames": 0, "iterations": 0, "episodes": 0, "updates": 0, "last_eval": 0,
+                "last_checkpoint": 0, "wall_time": 0.0}
+    episode_sums = torch.zeros(algo.num_envs, 2, device=cfg.device)  # running R1, R2
+    rng_state = None
+    metrics: dict[str, float] = {}
+    if cfg.resume and (ckpt_dir / "last.pt").is_file():
+        saved = torch.load(ckpt_dir / "last.pt", map_location=cfg.device, weights_only=False)
+        loss.load_state_dict(saved["loss"])
+        noise.load_state_dict(saved["noise"])
+        for name, opt in optimisers.items():
+            opt.load_state_dict(saved["optimisers"][name])
+        env.restore(saved["env"])
+        buffer.loads(ckpt_dir / "buffer")
+        counters, episode_sums, rng_state = saved["counters"], saved["episode_sums"], saved["rng"]
+    elif algo.warm_start == "handset":
+        from mtorch.warm_start import clone_handset
+
+        metrics.update(clone_handset(actor, env_cfg, algo, cfg.device, buffer,
+                                     seed=cfg.seed + 7919, stored_keys=STORED_KEYS,
+                                     prepare=_with_agent_done))
+
+    # -- collector -------------------------------------------------------------------------
+    remaining = algo.total_frames - counters["frames"]
+    collector = Collector(
+        env, explore, frames_per_batch=algo.frames_per_batch,
+        total_frames=max(remaining, algo.frames_per_batch),
+        init_random_frames=max(algo.init_random_frames - counters["frames"], 0),
+        device=cfg.device, auto_register_policy_transforms=False,
+    )
+    if rng_state is not None:
+        torch.set_rng_state(rng_state)
+
+    # -- logging ---------------------------------------------------------------------------
+    logger = get_logger(cfg.logger, logger_name=str(output_dir), experiment_name="train",
+                        wandb_kwargs={"config": OmegaConf.to_container(OmegaConf.structured(cfg))})
+    bar = tqdm(total=algo.total_frames, initial=counters["frames"], unit="frame",
+               disable=not cfg.progress, dynamic_ncols=True, mininterval=10.0)
+    clock = time.perf_counter()
+
+    # -- loop ------------------------------------------------------------------------------
+    timers = {"collect": 0.0, "update": 0.0}
+    tick = time.perf_counter()
+    for data in collector if remaining > 0 else []:
+        timers["collect"] += time.perf_counter() - tick
+        data = _with_agent_done(data, env)
+        expert_action = expert(data.reshape(-1)).get(EXPERT)
+        data.set(EXPERT, expert_action.reshape(data.get(env.action_key).shape))
+        stats = _episode_stats(data, episode_sums)
+        buffer.extend(data.select(*STORED_KEYS).reshape(-1))
+        counters["frames"] += data.numel()
+        counters["iterations"] += 1
+        noise.step(data.numel())
+
+        tick = time.perf_counter()
+        if counters["frames"] >= algo.init_random_frames and len(buffer) >= algo.batch_size:
+            for _ in range(algo.updates_per_batch):
+                batch = buffer.sample()
+                losses = loss(batch)
+                actor_loss = losses["loss_actor"]
+                bc_weight = algo.bc_weight_at(counters["frames"])
+                if bc_weight > 0:
+                    imitation = _imitation_loss(actor, batch, env.action_key)
+                    actor_loss = actor_loss + bc_weight * imitation
+                    metrics["train/loss_bc"] = imitation.item()
+                # while the critic warms up (after a warm start) only the critic learns
+                critic_only = counters["frames"] < algo.critic_warmup_frames
+                total = losses["loss_value"] + (0.0 if critic_only else actor_loss)
+                for opt in optimisers.values():
+                    opt.zero_grad(set_to_none=True)
+                total.backward()
+                for group in optimisers.values():
+                    torch.nn.utils.clip_grad_norm_(group.param_groups[0]["params"],
+                                                   algo.max_grad_norm)
+                    group.step()
+                target_update.step()
+                counters["updates"] += 1
+            metrics["train/loss_actor"] = losses["loss_actor"].item()
+            metrics["train/loss_value"] = losses["loss_value"].item()
+        timers["update"] += time.perf_counter() - tick
+
+        if stats["episodes"]:
+            counters["episodes"] += stats.pop("episodes")
+            metrics.update({f"train/{k}": v for k, v in stats.items()})
+        metrics["train/sigma"] = noise.sigma.item()
+        metrics["train/episodes"] = counters["episodes"]
+        elapsed = counters["wall_time"] + time.perf_counter() - clock
+        metrics["train/frames_per_s"] = counters["frames"] / max(elapsed, 1e-9)
+
+        for name, value in metrics.items():
+            logger.log_scalar(name, value, step=counters["frames"])
+        if counters["frames"] - counters["last_eval"] >= cfg.eval_every:
+            counters["last_eval"] = counters["frames"]
+            evaluation = _evaluate(actor, cfg, env_cfg)
+            for name, value in evaluation.items():
+                logger.log_scalar(name, value, step=counters["frames"])
+            bar.set_postfix(SR=evaluation["eval/SR"], TT=evaluation["eval/TT"], refresh=False)
+            if _better(evaluation, counters.get("best")):
+                counters["best"] = {k: evaluation[k] for k in ("eval/SR", "eval/TT")}
+                counters["best"]["frames"] = counters["frames"]
+                _save_actor(ckpt_dir / "best.pt", actor, cfg, env_cfg)
+        bar.update(data.numel())
+        bar.set_description(f"R1={metrics.get('train/R1', math.nan):.2f} "
+                            f"R2={metrics.get('train/R2', math.nan):.1f}", refresh=False)
+
+        done = counters["frames"] >= algo.total_frames
+        if done or counters["frames"] - counters["last_checkpoint"] >= cfg.checkpoint_every:
+            counters["last_checkpoint"] = counters["frames"]
+            clock, counters["wall_time"] = time.perf_counter(), elapsed
+            _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer,
+                             counters, episode_sums)
+        if done:
+            break
+        tick = time.perf_counter()
+    collector.shutdown()
+    bar.close()
+
+    # -- final evaluation --------------------------------------------------------------------
+    evaluation = _evaluate(actor, cfg, env_cfg)
+    for name, value in evaluation.items():
+        logger.log_scalar(name, value, step=counters["frames"])
+    metrics.update(evaluation)
+    _save_actor(ckpt_dir / "actor.pt", actor, cfg, env_cfg)
+    if _better(evaluation, counters.get("best")):
+        counters["best"] = {**{k: evaluation[k] for k in ("eval/SR", "eval/TT")},
+                            "frames": counters["frames"]}
+        _save_actor(ckpt_dir / "best.pt", actor, cfg, env_cfg)
+    metrics.update({f"best/{k.split('/')[-1]}": v for k, v in counters["best"].items()})
+    metrics["train/frames"] = counters["frames"]
+    metrics["train/updates"] = counters["updates"]
+    metrics["time/collect_s"], metrics["time/update_s"] = timers["collect"], timers["update"]
+    return metrics
+
+
+def _imitation_loss(actor, batch: TensorDictBase, action_key) -> torch.Tensor:
+    """Mean squared distance of the actor's action to the hand-set action (inside the bounds
+    that tanh can reach)."""
+    predicted = actor(batch.select(("agents", "observation"))).get(action_key)
+    return torch.nn.functional.mse_loss(predicted, clamp_target(batch.get(EXPERT)))
+
+
+def _better(evaluation: dict, best: dict | None) -> bool:
+    """Model selection on the held-out evaluation trials: higher SR, then lower TT."""
+    if best is None:
+        return True
+    tt, best_tt = evaluation["eval/TT"], best["eval/TT"]
+    tt = math.inf if math.isnan(tt) else tt
+    best_tt = math.inf if math.isnan(best_tt) else best_tt
+    return (evaluation["eval/SR"], -tt) > (best["eval/SR"], -best_tt)
+
+
+def _with_agent_done(data: TensorDictBase, env: TransportEnv) -> TensorDictBase:
+    """Copy the root done flags into the agents group, shaped like the per-robot reward, as
+    DDPGLoss reads reward and done from the same group."""
+    shape = data.get(("next", *env.reward_key)).shape
+    for key in ("done", "terminated"):
+        data.set(("next", "agents", key), data.get(("next", key)).unsqueeze(-1).expand(shape))
+    return data
+
+
+def _episode_stats(data: TensorDictBase, sums: torch.Tensor) -> dict:
+    """Mean R1, R2, delivered fraction and success of the episodes that ended in ``data``
+    ([num_envs, T]); ``sums`` carries the running returns across batches (updated in place)."""
+    r1 = data.get(("next", "info", "r1")).squeeze(-1)  # [B, T]
+    r2 = data.get(("next", "info", "r2")).squeeze(-1)
+    done = data.get(("next", "done")).squeeze(-1)
+    terminated = data.get(("next", "terminated")).squeeze(-1)
+    delivered = data.get(("next", "objects", "delivered")).squeeze(-1).float().mean(-1)  # [B, T]
+    ended = {"R1": [], "R2": [], "delivered": [], "success": []}
+    for t in range(done.shape[1]):  # over the few steps of the batch, vectorised over scenarios
+        sums += torch.stack([r1[:, t], r2[:, t]], -1)
+        finished = done[:, t]
+        if finished.any():
+            ended["R1"].append(sums[finished, 0])
+            ended["R2"].append(sums[finished, 1])
+            ended["delivered"].append(delivered[finished, t])
+            ended["success"].append(terminated[finished, t].float())
+            sums[finished] = 0.0
+    if not ended["R1"]:
+        return {"episodes": 0}
+    stats = {k: torch.cat(v).mean().item() for k, v in ended.items()}
+    stats["episodes"] = int(sum(len(v) for v in ended["R1"]))
+    return stats
+
+
+@torch.no_grad()
+def _evaluate(actor, cfg: TrainConfig, env_cfg) -> dict[str, float]:
+    """SR and TT at the training cell over held-out trials (SPEC §4)."""
+    eval_cfg = dataclasses.replace(env_cfg, horizon=cfg.eval_horizon)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        result = evaluate_cell(eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor,
+                               cfg.device)
+    return {f"eval/{k}": v for k, v in result.items()}
+
+
+def _actor_payload(actor, cfg: TrainConfig, env_cfg) -> dict:
+    return {
+        "actor": actor.state_dict(),
+        "signature": observation_signature(env_cfg),
+        "architecture": {"depth": cfg.algo.depth, "num_cells": cfg.algo.num_cells},
+        "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
+    }
+
+
+def _save_actor(path: Path, actor, cfg: TrainConfig, env_cfg) -> None:
+    payload = _actor_payload(actor, cfg, env_cfg)
+    atomic_write(path, lambda tmp: torch.save(payload, tmp))
+
+
+def _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer, counters, sums):
+    """Everything a resumed run needs to continue exactly, written atomically: the buffer goes to
+    a fresh folder that replaces the old one, then ``last.pt`` that refers to it."""
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    fresh = ckpt_dir / "buffer.tmp"
+    shutil.rmtree(fresh, ignore_errors=True)
+    buffer.dumps(fresh)
+    old = ckpt_dir / "buffer.old"
+    shutil.rmtree(old, ignore_errors=True)
+    if (ckpt_dir / "buffer").exists():
+        (ckpt_dir / "buffer").rename(old)
+    fresh.rename(ckpt_dir / "buffer")
+    shutil.rmtree(old, ignore_errors=True)
+    payload = {
+        **_actor_payload(actor, cfg, env.cfg),
+        "loss": loss.state_dict(),
+        "noise": noise.state_dict(),
+        "optimisers": {name: opt.state_dict() for name, opt in optimisers.items()},
+        "env": env.snapshot(),
+        "counters": dict(counters),
+        "episode_sums": sums.clone(),
+        "rng": torch.get_rng_state(),
+    }
+    atomic_write(ckpt_dir / "last.pt", lambda tmp: torch.save(payload, tmp))
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+def main(cfg: DictConfig) -> None:
+    metrics = train(to_typed(cfg, TrainConfig), Path(HydraConfig.get().runtime.output_dir))
+    print(" ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""Warm start of the learned actor by behaviour cloning SPEC §5's hand-set policy.
+
+The hand-set action already solves every cell of both grids, so it is a sanity floor for the
+learned policy and a starting point that spares MADDPG the search for the mechanism. Its
+transitions also pre-fill the replay buffer, so the critic first learns the value of a good policy.
+"""
+
+from __future__ import annotations
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.data import ReplayBuffer
+
+from mtorch.config import AlgoConfig
+from mtorch.envs import TransportConfig, TransportEnv
+from mtorch.modules.scripted import HandsetPolicy
+
+# tanh reaches 0 and 1 only at infinity: aim just inside the bounds
+_TARGET_MARGIN = 0.05
+
+
+def clamp_target(action: torch.Tensor) -> torch.Tensor:
+    """A hand-set action moved just inside [0, 1], where a tanh-mapped actor can reach it."""
+    return action.clamp(_TARGET_MARGIN, 1 - _TARGET_MARGIN)
+
+
+def clone_handset(
+    actor,
+    env_cfg: TransportConfig,
+    algo: AlgoConfig,
+    device: str,
+    buffer: ReplayBuffer,
+    seed: int,
+    stored_keys: list,
+    prepare,
+    epochs: int = 20,
+) -> dict[str, float]:
+    """Roll the hand-set policy for ``algo.warm_start_frames`` frames, add its transitions to
+    ``buffer`` (after ``prepare``), and fit ``actor`` to its actions by mean squared error.
+    Returns the final cloning loss as ``{"warm_start/mse": ...}``."""
+    if not env_cfg.observe_priorities:
+        raise ValueError("algo.warm_start=handset needs the priorities in the observation "
+                         "(observe_priorities=true); the hand-set action is a function of them")
+    env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)
+    collector = Collector(env, HandsetPolicy(env_cfg.n_neighbours),
+                          frames_per_batch=algo.frames_per_batch,
+                          total_frames=algo.warm_start_frames, device=device,
+                          auto_register_policy_transforms=False)
+    observations, actions = [], []
+    for data in collector:
+        data = prepare(data, env)
+        data.set(("agents", "expert_action"), data.get(env.action_key))
+        buffer.extend(data.select(*stored_keys).reshape(-1))
+        observations.append(data.get(("agents", "observation")).reshape(-1, *data.get(
+            ("agents", "observation")).shape[-2:]))
+        actions.append(data.get(env.action_key).reshape(-1, *data.get(env.action_key).shape[-2:]))
+    collector.shutdown()
+    obs = torch.cat(observations)  # [F, N, obs_dim]
+    target = clamp_target(torch.cat(actions))  # [F, N, K + 2]
+
+    params = [p for p in actor.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(params, lr=1e-3)
+    from tensordict import TensorDict
+
+    batch = min(algo.batch_size, obs.shape[0])
+    mse = torch.tensor(float("nan"))
+    for _ in range(epochs):
+        order = torch.randperm(obs.shape[0], device=obs.device)
+        for start in range(0, obs.shape[0] - batch + 1, batch):
+            index = order[start:start + batch]
+            td = TensorDict({("agents", "observation"): obs[index]}, batch_size=[batch])
+            mse = torch.nn.functional.mse_loss(actor(td).get(env.action_key), target[index])
+            optimiser.zero_grad(set_to_none=True)
+            mse.backward()
+            optimiser.step()
+    return {"warm_start/mse": mse.item()}

@@ -1,0 +1,155 @@
+"""The scripted policies of SPEC §3 and §5 on constructed cases."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from mtorch.config import MethodConfig
+from mtorch.modules import make_policy
+from mtorch.modules.scripted import (
+    SCRIPTED,
+    HandsetPolicy,
+    NearestOnePolicy,
+    NearestPolicy,
+    OnePolicy,
+)
+
+ACTION = ("agents", "action")
+DELIVERED = ("objects", "delivered")
+
+
+def _deadlock(make_env, set_state):
+    """N = 3, two 3 kg objects: robots 0 and 1 are nearest to object 0, robot 2 to object 1, so
+    Nearest's groups (2 and 1 robots) can never lift either. Goals are (9, 5) and (1, 5)."""
+    env = make_env(n_robots=3, n_objects=2, action_mode="select", horizon=100)
+    td = set_state(env, robot_pos=[[6.5, 5.5], [6.5, 4.5], [3.5, 5.0]],
+                   object_pos=[[7.0, 5.0], [3.0, 5.0]], mass=[3.0, 3.0])
+    return env, td
+
+
+def test_nearest_deadlocks_where_nearest_one_finishes(make_env, set_state, run_policy):
+    env, td = _deadlock(make_env, set_state)
+    nearest = run_policy(env, NearestPolicy(), td.clone(), env.cfg.horizon)
+    assert len(nearest) == env.cfg.horizon
+    last = nearest[-1].get("next")
+    assert not last.get(DELIVERED).any()
+    assert last.get("truncated").all() and not last.get("terminated").any()
+
+    env, td = _deadlock(make_env, set_state)
+    history = run_policy(env, NearestOnePolicy(stuck_threshold=1.0), td, env.cfg.horizon)
+    assert history[-1].get(("next", "terminated")).all()
+    assert len(history) < env.cfg.horizon
+    # a robot that switched keeps its choice while walking away from its nearest object
+    actions = torch.stack([h.get(ACTION)[0, :, 0] for h in history])  # [T, N]
+    switched = (actions[:, :2] == 1).all(-1).nonzero()
+    assert len(switched) > 5, actions.T
+    first = switched[0].item()
+    assert (actions[first:first + 5, :2] == 1).all()
+
+
+def test_nearest_picks_the_nearest_undelivered_object(make_env, set_state):
+    env = make_env(n_robots=2, n_objects=3, action_mode="select")
+    # object 0 is the nearest to both robots but delivered; object 1 is next for robot 0,
+    # object 2 for robot 1
+    td = set_state(env, robot_pos=[[5.0, 5.0], [6.0, 6.0]],
+                   object_pos=[[5.5, 5.5], [4.0, 5.0], [7.0, 7.0]], mass=[1.0, 1.0, 1.0],
+                   delivered=[True, False, False])
+    assert NearestPolicy()(td).get(ACTION)[0, :, 0].tolist() == [1, 2]
+
+
+def test_nearest_matches_a_loop_on_random_states(make_env):
+    env = make_env(num_envs=16, n_robots=3, n_objects=5, action_mode="select")
+    td = env.reset()
+    delivered = torch.rand(16, 5, generator=torch.Generator().manual_seed(0)) < 0.5
+    delivered[:, 0] = False  # at least one left
+    td.set(DELIVERED, delivered.unsqueeze(-1))
+    action = NearestPolicy()(td).get(ACTION)
+    robots, objects = td.get(("agents", "position")), td.get(("objects", "position"))
+    for s in range(16):
+        for i in range(3):
+            distances = [math.dist(robots[s, i].tolist(), objects[s, l].tolist())
+                         if not delivered[s, l] else math.inf for l in range(5)]
+            assert action[s, i, 0].item() == distances.index(min(distances))
+
+
+def test_one_puts_every_robot_on_one_undelivered_object(make_env, run_policy):
+    env = make_env(num_envs=4, n_robots=3, n_objects=3, heavy_prob=0.0, action_mode="select",
+                   horizon=150)
+    policy = OnePolicy(generator=torch.Generator().manual_seed(0))
+    history = run_policy(env, policy, env.reset(), env.cfg.horizon)
+    switches = torch.zeros(4, dtype=torch.int64)
+    for t, td in enumerate(history):
+        action = td.get(ACTION)[..., 0]  # [B, N]
+        target = action[:, 0]
+        assert (action == target.unsqueeze(-1)).all()  # all robots on the same object
+        before = td.get(DELIVERED)[..., 0]  # [B, M] when the action was chosen
+        left = ~before.all(-1)
+        assert not before.gather(1, target.unsqueeze(-1))[left].any()  # an undelivered one
+        if t + 1 < len(history):
+            after = td.get(("next",) + DELIVERED)[..., 0]
+            change = history[t + 1].get(ACTION)[:, 0, 0] != target
+            # the target only changes once it has been delivered
+            assert after.gather(1, target.unsqueeze(-1))[change].all()
+            switches += change
+    assert (switches >= 1).all()  # every scenario delivered at least one object and moved on
+
+
+def test_one_is_reproducible_from_its_generator(make_env, run_policy):
+    def actions(seed):
+        env = make_env(num_envs=8, n_objects=4, action_mode="select")
+        policy = OnePolicy(generator=torch.Generator().manual_seed(seed))
+        return torch.stack([td.get(ACTION) for td in run_policy(env, policy, env.reset(), 5)])
+
+    assert torch.equal(actions(3), actions(3))
+    assert not torch.equal(actions(3), actions(4))
+
+
+def test_handset_action_follows_spec(make_env, run_policy):
+    env = make_env(num_envs=8, n_robots=3, n_objects=4, horizon=60)
+    k = env.cfg.n_neighbours
+    history = run_policy(env, HandsetPolicy(k), env.reset(), env.cfg.horizon)
+    moving_seen = stuck_seen = False
+    for td in history:
+        action = td.get(ACTION)
+        assert action.shape == (8, 3, k + 2)
+        assert (action >= 0).all() and (action <= 1).all()
+        assert (action[..., k:] == 1).all()  # α = β = 1
+        selection = td.get(("agents", "selection"))[..., 0]  # [B, N]
+        speed = td.get(("objects", "velocity")).norm(dim=-1)  # [B, M]
+        moving = speed.gather(1, selection) > 0  # [B, N]
+        # while the selected object moves: c = (1, 0.5) on the valid slots
+        ladder = torch.tensor([1.0, 0.5])
+        valid = td.get(("agents", "observation"))[..., -k:].bool()  # object validity flags
+        reference = action[..., :k]
+        assert torch.equal(reference[moving], (ladder * valid)[moving])
+        # otherwise: c equals its own observed priorities of its K objects (no pull)
+        own = td.get(("agents", "observation"))[..., 2:2 + k]
+        idle = (~moving).unsqueeze(-1) & valid  # [B, N, K]
+        assert torch.equal(reference[idle], own[idle])
+        moving_seen |= bool(moving.any())
+        stuck_seen |= bool((~moving).any())
+    assert moving_seen and stuck_seen
+
+
+def test_handset_finishes_the_nearest_deadlock(make_env, set_state, run_policy):
+    env = make_env(n_robots=3, n_objects=2, horizon=150)
+    td = set_state(env, robot_pos=[[6.5, 5.5], [6.5, 4.5], [3.5, 5.0]],
+                   object_pos=[[7.0, 5.0], [3.0, 5.0]], mass=[3.0, 3.0])
+    history = run_policy(env, HandsetPolicy(env.cfg.n_neighbours), td, env.cfg.horizon)
+    assert history[-1].get(("next", "terminated")).all()
+    # communication happened: some robot listened while others sent
+    assert any(h.get(("next", "agents", "listens")).any() for h in history)
+
+
+@pytest.mark.parametrize("name", sorted(SCRIPTED))
+def test_make_policy_builds_each_scripted_policy_for_its_action_mode(name, tiny_cfg):
+    method = MethodConfig(policy=name, stuck_threshold=2.0)
+    policy = make_policy(name, method, method.env_config(tiny_cfg))
+    assert isinstance(policy, SCRIPTED[name])
+    assert method.action_mode == SCRIPTED[name].action_mode
+    assert method.env_config(tiny_cfg).action_mode == policy.action_mode
+    if name == "nearest_one":
+        assert policy.stuck_threshold == 2.0

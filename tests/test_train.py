@@ -1,0 +1,134 @@
+"""MADDPG training: the CLI end to end, checkpoints, exact resume, sweeps and config checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from mtorch.config import CONF_DIR, EvalConfig, TrainConfig, register_configs, to_typed
+from mtorch.eval.evaluate import evaluate
+from mtorch.train import train
+
+register_configs()
+
+TINY_TRAIN = [
+    "env.n_robots=2", "env.n_objects=3", "env.horizon=12",
+    "algo.num_envs=4", "algo.collect_steps=4", "algo.total_frames=64",
+    "algo.init_random_frames=16", "algo.batch_size=16", "algo.buffer_size=256",
+    "algo.updates_per_batch=2", "algo.depth=2", "algo.num_cells=16",
+    "eval_trials=2", "eval_horizon=30", "eval_every=32", "checkpoint_every=32",
+    "progress=false", "threads=1",
+]
+"""Four collected batches of 16 frames, a tiny net, a 30-step evaluation."""
+
+
+def compose_train(overrides: list[str]) -> TrainConfig:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return to_typed(compose("train", overrides=TINY_TRAIN + overrides), TrainConfig)
+
+
+def run_cli(args: list[str], cwd) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
+    result = subprocess.run([sys.executable, "-m", "mtorch.train", *args, *TINY_TRAIN],
+                            cwd=cwd, capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr[-4000:]
+    return result
+
+
+def actor_params(path) -> dict[str, torch.Tensor]:
+    return torch.load(path, weights_only=False)["actor"]
+
+
+def test_cli_trains_one_run_with_overrides(tmp_path):
+    result = run_cli([f"hydra.run.dir={tmp_path}/run", "method=local", "seed=3"], tmp_path)
+    assert "eval/SR=" in result.stdout
+    ckpt = tmp_path / "run" / "checkpoints"
+    assert {"actor.pt", "best.pt", "last.pt"} <= {p.name for p in ckpt.iterdir()}
+    scalars = tmp_path / "run" / "train" / "scalars"
+    assert (scalars / "train" / "R1.csv").is_file() and (scalars / "eval" / "SR.csv").is_file()
+    saved = torch.load(ckpt / "last.pt", weights_only=False)
+    assert saved["config"]["method"]["global_comm"] is False and saved["config"]["seed"] == 3
+
+
+def test_losses_finite_and_metrics_namespaced(tmp_path):
+    metrics = train(compose_train([]), tmp_path)
+    for key in ("train/loss_actor", "train/loss_value"):
+        assert math.isfinite(metrics[key]), key
+    assert all(k.split("/")[0] in {"train", "eval", "best", "time"} for k in metrics)
+    assert metrics["train/frames"] == 64 and metrics["train/updates"] > 0
+    assert 0.0 <= metrics["eval/SR"] <= 1.0
+
+
+def test_resume_is_exact(tmp_path):
+    train(compose_train([]), tmp_path / "straight")
+    train(compose_train(["algo.total_frames=32"]), tmp_path / "resumed")
+    train(compose_train(["resume=true"]), tmp_path / "resumed")
+    straight = actor_params(tmp_path / "straight" / "checkpoints" / "actor.pt")
+    resumed = actor_params(tmp_path / "resumed" / "checkpoints" / "actor.pt")
+    assert straight.keys() == resumed.keys()
+    for key in straight:
+        assert torch.equal(straight[key], resumed[key]), key
+
+
+def test_different_seeds_train_differently(tmp_path):
+    train(compose_train(["seed=0"]), tmp_path / "a")
+    train(compose_train(["seed=1"]), tmp_path / "b")
+    a = actor_params(tmp_path / "a" / "checkpoints" / "actor.pt")
+    b = actor_params(tmp_path / "b" / "checkpoints" / "actor.pt")
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+
+
+def test_multirun_makes_one_dir_per_seed(tmp_path):
+    run_cli(["-m", "seed=0,1", f"hydra.sweep.dir={tmp_path}/sweep"], tmp_path)
+    for seed in (0, 1):
+        assert (tmp_path / "sweep" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
+
+
+@pytest.mark.parametrize("override", ["algo.batchsize=4", "+algo.unknown=1", "algo.gamma=abc"])
+def test_bad_algo_key_fails(override):
+    with pytest.raises(Exception, match="batchsize|unknown|gamma"):
+        compose_train([override])
+
+
+@pytest.mark.parametrize("override,match", [("algo.gamma=1.5", "algo.gamma=1.5"),
+                                            ("algo.batch_size=0", "algo.batch_size=0"),
+                                            ("method=nearest", "only learned methods train")])
+def test_bad_algo_value_fails(override, match):
+    with pytest.raises(ValueError, match=match):
+        compose_train([override])
+
+
+def test_eval_reads_learned_checkpoints_from_run_dirs(tmp_path, compose_eval):
+    cfg = compose_train(["seed=0"])
+    train(cfg, tmp_path / "train" / "ours" / "seed0")
+    overrides = ["trials=3", "methods=[ours,nearest_one]", "train_seeds=[0]",
+                 f"checkpoint_dir={tmp_path}/train", "grid@grids.A=train_cell", "~grids.B",
+                 "grids.A.n_robots=[2,4]", "grids.A.n_objects=[3]", "env.horizon=30"]
+    results = evaluate(to_typed(compose_eval(overrides), EvalConfig), tmp_path / "eval")
+    learned = results[results.method == "ours"]
+    assert list(learned.N) == [2, 4] and set(learned.seed) == {0}  # one actor runs any N
+    assert (tmp_path / "eval" / "results.csv").is_file()
+
+
+def test_eval_without_checkpoint_names_the_path(tmp_path, compose_eval):
+    overrides = ["trials=2", "methods=[ours]", f"checkpoint_dir={tmp_path}/none",
+                 "grid@grids.A=train_cell", "~grids.B", "env.horizon=10"]
+    with pytest.raises(FileNotFoundError, match="none/ours/seed0.pt"):
+        evaluate(to_typed(compose_eval(overrides), EvalConfig))
+
+
+def test_warm_start_and_cloning_term_run(tmp_path):
+    cfg = compose_train(["algo.warm_start=handset", "algo.warm_start_frames=32",
+                         "algo.bc_weight=1.0", "algo.bc_anneal_frames=64"])
+    metrics = train(cfg, tmp_path)
+    assert math.isfinite(metrics["warm_start/mse"]) and math.isfinite(metrics["train/loss_bc"])
+    with pytest.raises(ValueError, match="observe_priorities"):
+        train(dataclasses.replace(cfg, method=dataclasses.replace(
+            cfg.method, observe_priorities=False)), tmp_path / "nocom")
