@@ -111,6 +111,9 @@ def main() -> None:
           f"threads={torch.get_num_threads()}, torch {torch.__version__}")
     print(f"{args.steps} timed steps after {args.warmup} warm-up steps; loop = env.step + "
           "step_mdp, random actions drawn beforehand")
+    load = os.getloadavg()[0]
+    print(f"load average at start {load:.2f} on {os.cpu_count()} cores"
+          + ("  (busy machine: rates are understated)" if load > 0.5 else ""))
     gpu = device.type == "cuda"
     header = (f"{'num_envs':>8} | {'calls/s':>9} | {'env-steps/s':>12} | {'robot-steps/s':>13} | "
               f"{'state MiB':>9} | {'step td MiB':>11} | {'peak RSS MiB':>12}"
@@ -126,6 +129,7 @@ def main() -> None:
               f"{r['step_td_mib']:>11.2f} | {r['peak_rss_mib']:>12.1f}"
               + (f" | {r['peak_gpu_mib']:>12.1f}" if gpu else ""), flush=True)
     print("(peak RSS is the process's running maximum, so it includes every earlier row)")
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
     at_target = [r for r in results if r["num_envs"] == TARGET_NUM_ENVS]
     if at_target:
         rate = at_target[0]["robot_steps_per_s"]

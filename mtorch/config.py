@@ -265,14 +265,14 @@ def _reject_unknown(node: Any, schema: Any, prefix: str) -> None:
     if dataclasses.is_dataclass(schema):
         fields = {f.name: f.type for f in dataclasses.fields(schema)}
         hints = _type_hints(schema)
-        for key in node.keys():
+        for key in node:
             if key not in fields:
                 raise ValueError(f"unknown config key {prefix + str(key)!r}; "
                                  f"{schema.__name__} has {sorted(fields)}")
             _reject_unknown(node[key], hints.get(key), f"{prefix}{key}.")
     elif getattr(schema, "__origin__", None) is dict:
         value_type = schema.__args__[1]
-        for key in node.keys():
+        for key in node:
             _reject_unknown(node[key], value_type, f"{prefix}{key}.")
 
 

@@ -88,9 +88,6 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     }
 
     expert = HandsetPolicy(env_cfg.n_neighbours, action_key=EXPERT)
-    if algo.bc_weight > 0 and not env_cfg.observe_priorities:
-        raise ValueError("algo.bc_weight > 0 needs the priorities in the observation "
-                         f"(method {cfg.method} does not observe them)")
 
     # -- buffer ----------------------------------------------------------------------------
     buffer = ReplayBuffer(storage=LazyTensorStorage(algo.buffer_size, device=cfg.device),

@@ -3,6 +3,9 @@
 The hand-set action already solves every cell of both grids, so it is a sanity floor for the
 learned policy and a starting point that spares MADDPG the search for the mechanism. Its
 transitions also pre-fill the replay buffer, so the critic first learns the value of a good policy.
+The same warm start serves every ablation, so they stay comparable: the hand-set action reads the
+environment state, and an ablation whose observation lacks the priorities (No-com, No-dynamics)
+learns the closest imitation its observation allows.
 """
 
 from __future__ import annotations
@@ -38,9 +41,6 @@ def clone_handset(
     """Roll the hand-set policy for ``algo.warm_start_frames`` frames, add its transitions to
     ``buffer`` (after ``prepare``), and fit ``actor`` to its actions by mean squared error.
     Returns the final cloning loss as ``{"warm_start/mse": ...}``."""
-    if not env_cfg.observe_priorities:
-        raise ValueError("algo.warm_start=handset needs the priorities in the observation "
-                         "(observe_priorities=true); the hand-set action is a function of them")
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)
     collector = Collector(env, HandsetPolicy(env_cfg.n_neighbours),
                           frames_per_batch=algo.frames_per_batch,

@@ -3,7 +3,6 @@ seeding, and every vectorised kernel against a plain per-scenario loop."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest
@@ -175,13 +174,13 @@ def test_heavy_object_needs_three_robots(crew):
     robots = [[6.9, 5.0], [7.0, 5.1], [7.0, 4.9]]  # all three in contact with object 0
     selection = [0] * crew + [1] * (3 - crew)  # the others selected the far object
     robot, obj, _ = _one_period(cfg, robots, [[7.0, 5.0], [3.0, 3.0]], [3.0, 1.0], selection)
-    moved = (obj[0, 0] - torch.tensor([7.0, 5.0])).abs().max().item()
+    shift = obj[0, 0] - torch.tensor([7.0, 5.0])  # object 0's displacement
     if crew == 3:
-        assert moved == pytest.approx(cfg.object_speed * cfg.period, abs=1e-5)
-        torch.testing.assert_close(robot[0] - torch.tensor(robots), (obj - _tensor([[7.0, 5.0],
-                                   [3.0, 3.0]]))[0, :1].expand(3, 2))
+        torch.testing.assert_close(shift, torch.tensor([cfg.object_speed * cfg.period, 0.0]))
+        carried = robot[0] - torch.tensor(robots)
+        torch.testing.assert_close(carried, shift.expand(3, 2))  # the crew moves with it
     else:
-        assert moved == 0.0
+        assert torch.equal(shift, torch.zeros(2))
 
 
 def test_only_robots_in_contact_count():
@@ -253,6 +252,38 @@ def test_delivered_object_stays_put_and_priority_is_zeroed(make_env, set_state, 
         assert (after.get(("agents", "phi"))[0, :, 0] == 0).all()
         assert (after.get(("agents", "selection"))[0] == 1).all()  # out of play
         assert after.get(("info", "r1")).item() == 0.0  # delivery is rewarded once
+
+
+def test_reward_terms_motion_count_and_stuck_time(make_env, set_state, next_step):
+    env = make_env(n_robots=3, n_objects=3, action_mode="select")
+    # robots 0 and 1 each at a light object, robot 2 alone at a heavy one
+    td = set_state(env, robot_pos=[[4.9, 5.0], [5.0, 3.9], [6.0, 6.9]],
+                   object_pos=[[5.0, 5.0], [5.0, 4.0], [6.0, 7.0]], mass=[1.0, 1.0, 3.0])
+    act = _action(env, [[0], [1], [2]])
+    for step in (1, 2):
+        td = env.step(td.update(act))
+        after = td.get("next")
+        speed = after.get(("objects", "velocity")).norm(dim=-1)[0]  # [M] m/s
+        assert speed.tolist() == pytest.approx([env.cfg.object_speed] * 2 + [0.0], abs=1e-5)
+        assert after.get(("info", "n_moving")).item() == 2
+        assert after.get(("info", "r2")).item() == pytest.approx(speed.sum().item(), abs=1e-6)
+        assert after.get(("info", "r1")).item() == 0
+        reward = after.get(("agents", "reward"))[0, :, 0]
+        assert reward.tolist() == pytest.approx([env.cfg.motion_weight * speed.sum().item()] * 3)
+        # stuck: at the selected object, which did not move; one period per step
+        assert after.get(("agents", "stuck_time"))[0, :, 0].tolist() == [0.0, 0.0, float(step)]
+        td = next_step(env, td)
+
+
+def test_priority_actions_are_clipped_to_the_unit_box(make_env, td_equal):
+    outputs = []
+    for scale in (1.0, 3.0):  # (c, α, β) in [-1, 2] clipped must equal the same action clipped
+        env = make_env(num_envs=4, seed=2)
+        td = env.reset()
+        raw = torch.rand(4, 3, 4, generator=torch.Generator().manual_seed(0)) * 3 - 1
+        action = raw.clamp(0, 1) if scale == 1.0 else raw
+        outputs.append(env.step(td.set(env.action_key, action)).get("next"))
+    assert td_equal(*outputs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -387,16 +418,8 @@ def test_non_listener_ignores_broadcast_in_env(make_env, set_state):
     torch.testing.assert_close(phi[1], expected, atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize(
-    "left",
-    [
-        1,
-        pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=(
-            "BUG TransportEnv._decide: invalid neighbour slots are padded with index 0 and the "
-            "scatter of c/pulled over them overwrites object 0's valid slot, so c never acts on "
-            "object 0 when fewer than K objects remain"))),
-    ],
-)
+# Padding slots point at object 0: they must not overwrite object 0's own c and pull.
+@pytest.mark.parametrize("left", [1, 0])
 def test_reference_pulls_the_last_object_whatever_its_index(make_env, set_state, left):
     env = make_env(n_robots=1, n_objects=2)  # K = 2 > one object left
     delivered = [True, True]
@@ -408,14 +431,22 @@ def test_reference_pulls_the_last_object_whatever_its_index(make_env, set_state,
     assert after.get(("agents", "phi"))[0, 0, left].item() == pytest.approx(pulled, abs=1e-5)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG TransportEnv._decide: with M < K the padded slots (index 0) overwrite object 0's "
-    "pull in the scatter, so φ never follows c"))
 def test_reference_pulls_when_fewer_objects_than_neighbour_slots(make_env, set_state):
     env = make_env(n_robots=1, n_objects=1, n_neighbours=2)
     td = env.reset()
     after = env.step(td.update(_action(env, [[1.0, 1.0, 0.0, 0.0]]))).get("next")
     assert after.get(("agents", "phi"))[0, 0, 0].item() > 0.1
+
+
+def test_robot_can_select_object_0_when_fewer_than_k_remain(make_env, set_state, next_step):
+    env = make_env(n_robots=1, n_objects=3, n_neighbours=3)
+    # object 0 is the nearest of the two left; φ starts in favour of object 1
+    td = set_state(env, robot_pos=[[5.0, 5.0]], object_pos=[[5.5, 5.0], [3.0, 3.0], [7.0, 7.0]],
+                   mass=[3.0, 3.0, 3.0], delivered=[False, False, True], phi=[[0.0, 0.5, 0.0]])
+    want_nearest = _action(env, [[1.0, 0.0, 0.0, 0.0, 0.0]])  # c = 1 for the nearest, 0 else
+    for _ in range(15):
+        td = next_step(env, env.step(td.update(want_nearest)))
+    assert td.get(("agents", "selection")).item() == 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -800,13 +831,28 @@ def test_env_observation_is_the_documented_layout(make_env, random_actions, next
 
 def test_kernels_do_not_mutate_inputs():
     cfg = TransportConfig(n_robots=3, n_objects=4)
-    state = _random_physics_state(cfg, 4, seed=9)
+    state = _random_physics_state(cfg, 4, seed=9)  # robot_pos, object_pos, mass, delivered, sel
     copies = [t.clone() for t in state]
-    physics_period(*state[:3], state[3], state[4], goal_positions(cfg, CPU), cfg)
-    phi = torch.rand(4, 3, 4)
+    physics_period(*state, goal_positions(cfg, CPU), cfg)
+    phi, c = torch.rand(4, 3, 4), torch.rand(4, 3, 4)
     phi_copy = phi.clone()
     everyone = torch.ones(4, 3, dtype=torch.bool)
-    integrate_priorities(phi, phi, torch.ones(4, 3, 4, dtype=torch.bool), everyone, everyone,
-                         dataclasses.replace(cfg))
+    integrate_priorities(phi, c, torch.ones(4, 3, 4, dtype=torch.bool), everyone, everyone, cfg)
     assert all(torch.equal(a, b) for a, b in zip(state, copies))
     assert torch.equal(phi, phi_copy)
+
+
+def test_restore_continues_exactly_and_only_once(make_env, random_actions):
+    env = make_env(num_envs=3, seed=4)
+    generator = torch.Generator().manual_seed(0)
+    env.reset()
+    env.step(env._output(env._state, with_reward=False).update(random_actions(env, generator)))
+    snapshot = env.snapshot()
+    other = make_env(num_envs=3, seed=99)
+    other.restore(snapshot)
+    assert torch.equal(other.reset().get(("agents", "observation")),
+                       env._output(env._state, False).get(("agents", "observation")))
+    # a partial reset consumes the restore too: the next full reset draws fresh scenarios
+    other.restore(snapshot)
+    other.reset(env._output(env._state, False).set("_reset", torch.tensor([[True], [False], [False]])))
+    assert not torch.equal(other.reset().get(("agents", "position")), snapshot["state"]["robot_pos"])

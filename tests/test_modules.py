@@ -8,10 +8,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from mtorch.config import MethodConfig, TrainConfig
 from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.modules.actor import load_actor, make_actor, make_critic
 from mtorch.train import _save_actor
-from mtorch.config import MethodConfig, TrainConfig
 
 CFG = TransportConfig(n_robots=3, n_objects=6)
 

@@ -37,7 +37,8 @@ def compose_train(overrides: list[str]) -> TrainConfig:
 def run_cli(args: list[str], cwd) -> subprocess.CompletedProcess:
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
     result = subprocess.run([sys.executable, "-m", "mtorch.train", *args, *TINY_TRAIN],
-                            cwd=cwd, capture_output=True, text=True, env=env, timeout=300)
+                            cwd=cwd, capture_output=True, text=True, env=env, timeout=300,
+                            check=False)
     assert result.returncode == 0, result.stderr[-4000:]
     return result
 
@@ -129,6 +130,6 @@ def test_warm_start_and_cloning_term_run(tmp_path):
                          "algo.bc_weight=1.0", "algo.bc_anneal_frames=64"])
     metrics = train(cfg, tmp_path)
     assert math.isfinite(metrics["warm_start/mse"]) and math.isfinite(metrics["train/loss_bc"])
-    with pytest.raises(ValueError, match="observe_priorities"):
-        train(dataclasses.replace(cfg, method=dataclasses.replace(
-            cfg.method, observe_priorities=False)), tmp_path / "nocom")
+    nocom = dataclasses.replace(cfg, method=dataclasses.replace(
+        cfg.method, global_comm=False, observe_priorities=False))
+    assert math.isfinite(train(nocom, tmp_path / "nocom")["warm_start/mse"])

@@ -1,6 +1,6 @@
 # MADDPG warm-started from SPEC §5's hand-set policy: behaviour cloning before training, a
-# critic-only phase, a cloning term that fades out, and gentler exploration. Needs a method whose
-# observation holds the priorities (ours, local).
+# critic-only phase, a cloning term that fades out, and gentler exploration. Serves every
+# learned method alike (see mtorch/warm_start.py).
 defaults: [maddpg, _self_]
 warm_start: handset
 init_random_frames: 0

@@ -249,10 +249,10 @@ def physics_period(
     Returns the new robot_pos, object_pos and delivered.
     """
     index = selection.unsqueeze(-1).expand(-1, -1, 2)  # [B, N, 2]
-    chosen = torch.nn.functional.one_hot(selection, cfg.n_objects).to(robot_pos.dtype)  # [B,N,M]
     needed = mass / cfg.capacity - 1e-6  # robots in contact needed to move each object, [B, M]
     robot_step, object_step = cfg.robot_speed * cfg.dt, cfg.object_speed * cfg.dt
     reach = cfg.contact_radius + _CONTACT_EPS
+    no_crew = torch.zeros_like(mass)
     for _ in range(cfg.substeps):
         to_goal = goals - object_pos  # [B, M, 2]
         goal_distance = length(to_goal)
@@ -260,7 +260,7 @@ def physics_period(
         offset = object_pos.gather(1, index) - robot_pos  # [B, N, 2]
         distance = length(offset)
         contact = distance <= reach
-        crew = torch.bmm(contact.to(chosen.dtype).unsqueeze(1), chosen).squeeze(1)  # [B, M]
+        crew = no_crew.scatter_add(1, selection, contact.to(no_crew.dtype))  # [B, M]
         moving = (crew >= needed) & ~delivered
         # Never overshoot: the last sub-step covers exactly the distance that is left.
         advance = goal_distance.clamp(max=object_step) * moving
@@ -400,8 +400,8 @@ class TransportEnv(EnvBase):
         self._restored = False
 
     def _make_specs(self) -> None:
-        cfg, n, m, k = self.cfg, self.cfg.n_robots, self.cfg.n_objects, self.cfg.n_neighbours
-        flag = dict(dtype=torch.bool)
+        cfg, n, m = self.cfg, self.cfg.n_robots, self.cfg.n_objects
+        flag = {"dtype": torch.bool}
         self.full_observation_spec_unbatched = Composite(
             agents=Composite(
                 observation=Unbounded((n, cfg.obs_dim)),
@@ -447,7 +447,7 @@ class TransportEnv(EnvBase):
         object_index, object_valid = nearest_objects(
             drawn["robot_pos"], drawn["object_pos"], delivered, cfg.n_neighbours
         )
-        zeros = dict(device=self.device)
+        zeros = {"device": self.device}
         return TensorDict(
             robot_pos=drawn["robot_pos"],
             object_pos=drawn["object_pos"],
@@ -483,8 +483,8 @@ class TransportEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if self._restored and mask is None:
-            self._restored = False
+        restored, self._restored = self._restored, False
+        if restored and mask is None:
             return self._output(self._state, with_reward=False)
         fresh = self._initial_state()
         if mask is None or self._state is None:
@@ -550,10 +550,12 @@ class TransportEnv(EnvBase):
         reference_k, alpha, beta = action[..., :k], action[..., k], action[..., k + 1]
         selected_moved = s["moved"].gather(1, s["selection"])
         sends, listens = communication_gates(alpha, beta, selected_moved, cfg.global_comm)
-        index, valid = s["object_index"], s["object_valid"]
-        zeros = torch.zeros_like(s["phi"])
-        reference = zeros.scatter(2, index, reference_k * valid)  # c_i placed at its K objects
-        pulled = zeros.scatter(2, index, valid.to(zeros.dtype)).bool()
+        # c_i placed at its K objects; invalid (padding) slots go to a spare column, dropped after
+        m = cfg.n_objects
+        index = s["object_index"].masked_fill(~s["object_valid"], m)
+        spare = s["phi"].new_zeros(*s["phi"].shape[:-1], m + 1)
+        reference = spare.scatter(2, index, reference_k)[..., :m]
+        pulled = spare.scatter(2, index, 1.0)[..., :m].bool()
         phi = integrate_priorities(s["phi"], reference, pulled, sends, listens, cfg)
         phi = phi.masked_fill(s["delivered"].unsqueeze(1), 0.0)
         return phi, select_objects(phi, s["delivered"]), sends, listens

@@ -1,0 +1,11 @@
+# mtorch-reproduce: train sweep, evaluation over both grids, report. Fields: mtorch/reproduce.py.
+#   mtorch-reproduce                  (preset=quick)
+#   mtorch-reproduce preset=paper
+defaults:
+  - reproduce_schema
+  - preset: quick
+  - _self_
+
+hydra:
+  run:
+    dir: outputs/reproduce/${hydra:runtime.choices.preset}

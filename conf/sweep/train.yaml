@@ -1,0 +1,11 @@
+# @package _global_
+# Every learned method x 3 seeds, warm-started from the hand-set policy:
+#   mtorch-train +sweep=train -m
+# Run dirs: outputs/train/<method>/seed<k>/ (mtorch-eval checkpoint_dir=outputs/train reads them).
+defaults:
+  - override /algo: maddpg_handset
+hydra:
+  sweeper:
+    params:
+      method: ours,local,nocom,nodynamics
+      seed: 0,1,2

@@ -1,0 +1,173 @@
+"""``mtorch-reproduce``: the whole study in one command — train sweep, evaluation, report.
+
+    mtorch-reproduce                 # preset=quick: the pipeline end to end in minutes
+    mtorch-reproduce preset=paper    # the study's budget
+    mtorch-reproduce jobs=4 'train_overrides=[algo.num_envs=512]'
+
+Every training run is its own ``mtorch-train`` process with its own run dir and log, ``jobs`` at a
+time. A run whose final actor exists is skipped, so re-running continues an interrupted
+reproduction; a run that fails does not stop the others and is listed at the end with its log.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from mtorch.config import CONF_DIR, to_typed
+from mtorch.io import atomic_write_text
+
+LEARNED = ["ours", "local", "nocom", "nodynamics"]
+ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset"]
+
+
+@dataclass
+class ReproduceConfig:
+    """What to train and evaluate; presets in conf/preset/ set the budget."""
+
+    methods: list[str] = field(default_factory=lambda: list(LEARNED))
+    """Learned methods to train."""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """Training seeds of each learned method."""
+    algo: str = "maddpg_handset"
+    """The conf/algo/ choice every training run uses."""
+    train_overrides: list[str] = field(default_factory=list)
+    """Further overrides of every training run (the preset's budget, e.g. algo.total_frames)."""
+    eval_methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
+    """Methods evaluated over both grids (learned ones from this reproduction's checkpoints)."""
+    eval_overrides: list[str] = field(default_factory=list)
+    """Further overrides of the evaluation (e.g. trials=20)."""
+    jobs: int = 2
+    """Training runs at a time; each uses one thread, so at most the number of cores."""
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.methods if m not in LEARNED]
+        if unknown:
+            raise ValueError(f"methods={unknown}: only learned methods train ({LEARNED})")
+        unknown = [m for m in self.eval_methods if m not in ALL_METHODS]
+        if unknown:
+            raise ValueError(f"eval_methods={unknown} unknown; known: {ALL_METHODS}")
+        if self.jobs < 1:
+            raise ValueError(f"jobs={self.jobs!r} must be >= 1")
+
+
+def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
+    """Train every method x seed, evaluate every method on both grids, write the report.
+
+    Returns the wall time of each stage (s) and the failed runs with their logs.
+    """
+    output_dir = Path(output_dir)
+    timing: dict[str, float] = {}
+
+    start = time.perf_counter()
+    runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
+    with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
+        outcomes = list(pool.map(lambda run: _train(cfg, output_dir / "train", *run), runs))
+    failed = [log for ok, log in outcomes if not ok]
+    timing["train_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    trained = [m for m in cfg.eval_methods if m not in LEARNED or m in cfg.methods]
+    eval_ok, eval_log = _run(
+        ["mtorch.eval", f"methods=[{','.join(trained)}]", f"train_seeds=[{','.join(map(str, cfg.seeds))}]",
+         f"checkpoint_dir={output_dir / 'train'}", f"hydra.run.dir={output_dir / 'eval'}",
+         *cfg.eval_overrides],
+        output_dir / "eval" / "stdout.log")
+    timing["eval_s"] = time.perf_counter() - start
+    if not eval_ok:
+        failed.append(eval_log)
+
+    start = time.perf_counter()
+    if eval_ok:
+        _report(cfg, output_dir)
+    timing["report_s"] = time.perf_counter() - start
+
+    summary = {"timing": timing, "failed": [str(p) for p in failed]}
+    atomic_write_text(output_dir / "timing.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _train(cfg: ReproduceConfig, root: Path, method: str, seed: int) -> tuple[bool, Path]:
+    run_dir = root / method / f"seed{seed}"
+    log = run_dir / "stdout.log"
+    if (run_dir / "checkpoints" / "actor.pt").is_file():
+        return True, log
+    return _run(["mtorch.train", f"method={method}", f"seed={seed}", f"algo={cfg.algo}",
+                 "threads=1", "progress=false", "resume=true", f"hydra.run.dir={run_dir}",
+                 *cfg.train_overrides], log)
+
+
+def _run(module_and_args: list[str], log: Path) -> tuple[bool, Path]:
+    """Run ``python -m <module> <args>`` with its output in ``log``; True if it succeeded."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as out:
+        result = subprocess.run([sys.executable, "-m", *module_and_args], stdout=out,
+                                stderr=subprocess.STDOUT, env={**os.environ, "HYDRA_FULL_ERROR": "1"},
+                                check=False)
+    return result.returncode == 0, log
+
+
+def _report(cfg: ReproduceConfig, output_dir: Path) -> None:
+    import pandas as pd
+
+    from mtorch.eval.report import write_report
+    from mtorch.eval.training import read_curves
+
+    results = pd.read_csv(output_dir / "eval" / "results.csv").astype({"seed": "Int64"})
+    curves = read_curves(output_dir / "train") if any((output_dir / "train").glob("*/seed*")) else None
+    write_report(results, output_dir / "report", curves=curves, episode=_example_episode(cfg, output_dir))
+
+
+def _example_episode(cfg: ReproduceConfig, output_dir: Path) -> dict | None:
+    """One episode at (N, M) = (6, 10) of the first trained method, seed 0 (for the figures)."""
+    import torch
+
+    from mtorch.config import MethodConfig
+    from mtorch.envs import TransportConfig
+    from mtorch.eval.figures import record_episode
+    from mtorch.modules import checkpoint_path, make_policy
+
+    if not cfg.methods:
+        return None
+    name, seed = cfg.methods[0], cfg.seeds[0]
+    path = checkpoint_path(output_dir / "train", name, seed)
+    if not path.is_file():
+        return None
+    method = MethodConfig(**torch.load(path, weights_only=False)["config"]["method"])
+    env_cfg = method.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
+    policy = make_policy(name, method, env_cfg, checkpoint_dir=str(output_dir / "train"),
+                         train_seed=seed)
+    return record_episode(env_cfg, policy, seed=0, steps=env_cfg.horizon)
+
+
+def _register() -> None:
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="reproduce_schema", node=ReproduceConfig)
+
+
+_register()
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="reproduce")
+def main(cfg: DictConfig) -> None:
+    summary = reproduce(to_typed(cfg, ReproduceConfig), Path(HydraConfig.get().runtime.output_dir))
+    print(json.dumps(summary["timing"], indent=2))
+    for log in summary["failed"]:
+        print(f"FAILED: see {log}")
+    if summary["failed"]:
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
