@@ -100,12 +100,16 @@ class EvalConfig:
     device: str = "cpu"
     """Where the evaluation runs."""
     threads: int = 1
-    """Torch intra-op threads. Evaluation batches are small, and one thread is fastest for them
-    (and leaves the other cores to parallel jobs; more threads than free cores is much slower)."""
+    """Torch intra-op threads per job. Evaluation batches are small and one thread is fastest for
+    them; more threads than free cores is much slower."""
+    jobs: int = 2
+    """Processes that evaluate cells in parallel (1: in this process)."""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ValueError(f"trials={self.trials!r} must be >= 1")
+        if self.jobs < 1 or self.threads < 1:
+            raise ValueError(f"jobs={self.jobs!r} and threads={self.threads!r} must be >= 1")
         unknown = [m for m in self.methods if m not in self.method_defs]
         if unknown:
             raise ValueError(f"methods={unknown} unknown; known: {sorted(self.method_defs)}")

@@ -74,10 +74,13 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
         outcomes = list(pool.map(lambda run: _train(cfg, output_dir / "train", *run), runs))
     failed = [log for ok, log in outcomes if not ok]
+    incomplete = {method for (method, _), (ok, _) in zip(runs, outcomes) if not ok}
     timing["train_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    trained = [m for m in cfg.eval_methods if m not in LEARNED or m in cfg.methods]
+    # learned methods are evaluated when every seed trained; the others are listed as failed
+    trained = [m for m in cfg.eval_methods
+               if m not in LEARNED or (m in cfg.methods and m not in incomplete)]
     eval_ok, eval_log = _run(
         ["mtorch.eval", f"methods=[{','.join(trained)}]", f"train_seeds=[{','.join(map(str, cfg.seeds))}]",
          f"checkpoint_dir={output_dir / 'train'}", f"hydra.run.dir={output_dir / 'eval'}",

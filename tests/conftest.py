@@ -33,6 +33,7 @@ TINY_EVAL_OVERRIDES = [
     "grids.B.n_objects=[2]",
     "grids.B.heavy_prob=[0.0]",
     "env.horizon=40",
+    "jobs=1",
 ]
 """Real eval config shrunk to 2 trials, 3 cells, 4 scripted methods and a 40 s horizon."""
 

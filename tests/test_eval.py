@@ -152,3 +152,9 @@ def test_scripted_methods_on_the_training_cell(compose_eval, tmp_path):
     for name in ("one", "nearest_one", "handset"):
         assert results.loc[name, "SR"] == 1.0, results
     assert results.loc["one", "TT"] > results.loc["nearest_one", "TT"]
+
+
+def test_parallel_jobs_give_the_same_rows(tiny_eval_cfg):
+    serial = evaluate(tiny_eval_cfg)
+    parallel = evaluate(dataclasses.replace(tiny_eval_cfg, jobs=2))
+    pd.testing.assert_frame_equal(serial, parallel)

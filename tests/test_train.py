@@ -133,3 +133,13 @@ def test_warm_start_and_cloning_term_run(tmp_path):
     nocom = dataclasses.replace(cfg, method=dataclasses.replace(
         cfg.method, global_comm=False, observe_priorities=False))
     assert math.isfinite(train(nocom, tmp_path / "nocom")["warm_start/mse"])
+
+
+@pytest.mark.parametrize("launcher", ["local_submitit", "local_parallel"])
+def test_sweep_through_a_launcher(tmp_path, launcher):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    run_cli(["-m", "seed=0,1", f"hydra/launcher={launcher}", "hydra.sweeper.max_batch_size=2",
+             f"hydra.sweep.dir={tmp_path}/sweep"], tmp_path)
+    for seed in (0, 1):
+        assert (tmp_path / "sweep" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()

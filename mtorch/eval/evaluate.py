@@ -7,7 +7,10 @@ every method, so every method faces the same initial states.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pandas as pd
@@ -19,7 +22,7 @@ from tqdm import tqdm
 
 from mtorch.config import EvalConfig, MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv
-from mtorch.modules import make_policy
+from mtorch.modules import checkpoint_path, make_policy
 
 COLUMNS = ["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
 
@@ -85,26 +88,46 @@ def evaluate_cell(
 
 def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFrame:
     """Every method of ``cfg.methods`` in every cell of every grid; one row per cell x method x
-    training seed (scripted methods have no seed). Writes the tables into ``output_dir``."""
-    torch.set_num_threads(cfg.threads)
-    jobs = [(grid, cell, name) for grid, spec in cfg.grids.items() for cell in spec.cells()
-            for name in cfg.methods]
-    rows = []
-    for grid, (n, m, p), name in tqdm(jobs, desc="eval", unit="cell", leave=False):
-        method = cfg.method_defs[name]
-        env_cfg = dataclasses.replace(cfg.env, n_robots=n, n_objects=m, heavy_prob=p)
-        seeds = cfg.train_seeds if method.policy == "learned" else [None]
-        for train_seed in seeds:
-            generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
-            policy = make_policy(name, method, method.env_config(env_cfg), generator=generator,
-                                 checkpoint_dir=cfg.checkpoint_dir, train_seed=train_seed,
-                                 device=cfg.device)
-            metrics = evaluate_cell(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
-            rows.append({"grid": grid, "N": n, "M": m, "P": p, "method": name,
-                         "seed": train_seed, "trials": cfg.trials, **metrics})
+    training seed (scripted methods have no seed), computed by ``cfg.jobs`` processes. Writes the
+    tables into ``output_dir``."""
+    jobs = [(grid, cell, name, seed)
+            for grid, spec in cfg.grids.items() for cell in spec.cells() for name in cfg.methods
+            for seed in (cfg.train_seeds if cfg.method_defs[name].policy == "learned" else [None])]
+    for name in cfg.methods:  # a missing checkpoint fails before any work
+        if cfg.method_defs[name].policy == "learned":
+            for seed in cfg.train_seeds:
+                path = checkpoint_path(cfg.checkpoint_dir, name, seed)
+                if not path.is_file():
+                    raise FileNotFoundError(f"no actor checkpoint at {path} for method {name!r}; "
+                                            "train it with mtorch-train, or point "
+                                            "checkpoint_dir=... at a run's checkpoints")
+    run = functools.partial(_evaluate_job, cfg)
+    progress = functools.partial(tqdm, total=len(jobs), desc="eval", unit="cell", leave=False)
+    if cfg.jobs > 1 and len(jobs) > 1:
+        context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
+        with ProcessPoolExecutor(cfg.jobs, mp_context=context, initializer=torch.set_num_threads,
+                                 initargs=(cfg.threads,)) as pool:
+            rows = list(progress(pool.map(run, jobs)))
+    else:
+        torch.set_num_threads(cfg.threads)
+        rows = [run(job) for job in progress(jobs)]
     results = pd.DataFrame(rows, columns=COLUMNS).astype({"seed": "Int64"})
     if output_dir is not None:
         from mtorch.eval.tables import write_results
 
         write_results(results, Path(output_dir))
     return results
+
+
+def _evaluate_job(cfg: EvalConfig, job: tuple) -> dict:
+    """One row of the results: a method (and training seed) in one cell."""
+    grid, (n, m, p), name, train_seed = job
+    method = cfg.method_defs[name]
+    env_cfg = dataclasses.replace(cfg.env, n_robots=n, n_objects=m, heavy_prob=p)
+    generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
+    policy = make_policy(name, method, method.env_config(env_cfg), generator=generator,
+                         checkpoint_dir=cfg.checkpoint_dir, train_seed=train_seed,
+                         device=cfg.device)
+    metrics = evaluate_cell(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
+    return {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": train_seed,
+            "trials": cfg.trials, **metrics}

@@ -1,0 +1,60 @@
+"""The whole pipeline on a tiny sweep: train runs, evaluation, report; skipping and failures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from mtorch.reproduce import ReproduceConfig, reproduce
+
+TINY_TRAIN = [
+    "env.n_robots=2", "env.n_objects=3", "env.horizon=12",
+    "algo.num_envs=4", "algo.collect_steps=4", "algo.total_frames=32", "algo.buffer_size=256",
+    "algo.batch_size=16", "algo.warm_start_frames=16", "algo.critic_warmup_frames=16",
+    "algo.depth=2", "algo.num_cells=16", "eval_trials=2", "eval_horizon=20", "eval_every=16",
+]
+TINY_EVAL = ["trials=4", "jobs=1", "env.horizon=40", "grids.A.n_robots=[2]",
+             "grids.A.n_objects=[2,3]", "grids.B.n_robots=[2]", "grids.B.n_objects=[3]",
+             "grids.B.heavy_prob=[0.0,1.0]"]
+
+
+def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
+    cfg = ReproduceConfig(methods=["ours", "local"], seeds=[0, 1], train_overrides=TINY_TRAIN,
+                          eval_methods=["ours", "local", "nearest_one"], eval_overrides=TINY_EVAL)
+    # one run is broken on purpose: a corrupt checkpoint that its resume cannot read
+    broken = tmp_path / "train" / "local" / "seed1" / "checkpoints"
+    broken.mkdir(parents=True)
+    (broken / "last.pt").write_text("not a checkpoint")
+
+    summary = reproduce(cfg, tmp_path)
+    assert summary["failed"] == [str(tmp_path / "train" / "local" / "seed1" / "stdout.log")]
+    for method, seed in [("ours", 0), ("ours", 1), ("local", 0)]:
+        assert (tmp_path / "train" / method / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
+    assert json.loads((tmp_path / "timing.json").read_text())["failed"] == summary["failed"]
+
+    evaluated = (tmp_path / "eval" / "results.csv").read_text()
+    assert "ours" in evaluated and "nearest_one" in evaluated and "local" not in evaluated
+
+    # repair the broken run and rerun: it trains, the finished runs are skipped
+    (broken / "last.pt").unlink()
+    finished = tmp_path / "train" / "ours" / "seed0" / "checkpoints" / "actor.pt"
+    stamp = finished.stat().st_mtime_ns
+    summary = reproduce(cfg, tmp_path)
+    assert summary["failed"] == []
+    assert finished.stat().st_mtime_ns == stamp
+    assert "local" in (tmp_path / "eval" / "results.csv").read_text()
+
+    report = tmp_path / "report"
+    for name in ("results.csv", "aggregate.csv", "grid_a.md", "grid_b.tex", "tables.tex"):
+        assert (report / name).is_file(), name
+    assert (report / "figures" / "training_curves.png").stat().st_size > 10_000
+    assert (report / "figures" / "trajectories.png").is_file()
+    tex = (report / "tables.tex").read_text()
+    assert tex.count("\\begin{tabular}") == tex.count("\\end{tabular}") >= 2
+
+
+def test_cli_rejects_a_bad_method():
+    result = subprocess.run([sys.executable, "-m", "mtorch.reproduce", "methods=[nearest]"],
+                            capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode != 0 and "only learned methods train" in result.stderr
