@@ -149,6 +149,9 @@ class AlgoConfig:
     """Hidden layers, actor and critic."""
     num_cells: int = 64
     """Units per hidden layer."""
+    critic_state: bool = False
+    """The centralised critic also sees the env state (all priorities, object positions,
+    velocities, delivery flags and masses) besides o_1..o_N and a_1..a_N [ours]."""
     sigma_init: float = 0.3
     """Std of the additive Gaussian exploration noise at the start."""
     sigma_end: float = 0.05

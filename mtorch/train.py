@@ -33,7 +33,7 @@ from mtorch.config import CONF_DIR, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate_cell
 from mtorch.io import atomic_write
-from mtorch.modules.actor import make_actor, make_critic, observation_signature
+from mtorch.modules.actor import GLOBAL_STATE, make_actor, make_critic, observation_signature
 from mtorch.modules.scripted import HandsetPolicy
 from mtorch.warm_start import clamp_target
 
@@ -64,7 +64,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
 
     # -- modules ---------------------------------------------------------------------------
     actor = make_actor(env, algo.depth, algo.num_cells).to(cfg.device)
-    critic = make_critic(env, algo.depth, algo.num_cells).to(cfg.device)
+    critic = make_critic(env, algo.depth, algo.num_cells, algo.critic_state).to(cfg.device)
+    stored = STORED_KEYS + (GLOBAL_STATE + [("next", *k) for k in GLOBAL_STATE]
+                            if algo.critic_state else [])
     noise = AdditiveGaussianModule(
         spec=env.full_action_spec_unbatched[env.action_key].to(cfg.device),
         sigma_init=float(algo.sigma_init), sigma_end=float(algo.sigma_end),
@@ -112,7 +114,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         from mtorch.warm_start import clone_handset
 
         metrics.update(clone_handset(actor, env_cfg, algo, cfg.device, buffer,
-                                     seed=cfg.seed + 7919, stored_keys=STORED_KEYS,
+                                     seed=cfg.seed + 7919, stored_keys=stored,
                                      prepare=_with_agent_done))
 
     # -- collector -------------------------------------------------------------------------
@@ -142,7 +144,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         expert_action = expert(data.reshape(-1)).get(EXPERT)
         data.set(EXPERT, expert_action.reshape(data.get(env.action_key).shape))
         stats = _episode_stats(data, episode_sums)
-        buffer.extend(data.select(*STORED_KEYS).reshape(-1))
+        buffer.extend(data.select(*stored).reshape(-1))
         counters["frames"] += data.numel()
         counters["iterations"] += 1
         noise.step(data.numel())

@@ -248,30 +248,34 @@ def physics_period(
     walks straight to its goal, without overshooting, and carries those robots with it.
     Returns the new robot_pos, object_pos and delivered.
     """
-    index = selection.unsqueeze(-1).expand(-1, -1, 2)  # [B, N, 2]
+    # Per coordinate ([B, N] and [B, M] tensors): contiguous and a third faster than [..., 2].
+    rx, ry = robot_pos[..., 0].contiguous(), robot_pos[..., 1].contiguous()
+    ox, oy = object_pos[..., 0].contiguous(), object_pos[..., 1].contiguous()
+    gx, gy = goals[:, 0], goals[:, 1]
     needed = mass / cfg.capacity - 1e-6  # robots in contact needed to move each object, [B, M]
     robot_step, object_step = cfg.robot_speed * cfg.dt, cfg.object_speed * cfg.dt
     reach = cfg.contact_radius + _CONTACT_EPS
     no_crew = torch.zeros_like(mass)
     for _ in range(cfg.substeps):
-        to_goal = goals - object_pos  # [B, M, 2]
-        goal_distance = length(to_goal)
+        to_x, to_y = gx - ox, gy - oy  # towards the goal, [B, M]
+        goal_distance = torch.hypot(to_x, to_y)
         delivered = delivered | (goal_distance < cfg.delivery_tolerance)
-        offset = object_pos.gather(1, index) - robot_pos  # [B, N, 2]
-        distance = length(offset)
+        dx, dy = ox.gather(1, selection) - rx, oy.gather(1, selection) - ry  # [B, N]
+        distance = torch.hypot(dx, dy)
         contact = distance <= reach
         crew = no_crew.scatter_add(1, selection, contact.to(no_crew.dtype))  # [B, M]
         moving = (crew >= needed) & ~delivered
         # Never overshoot: the last sub-step covers exactly the distance that is left.
-        advance = goal_distance.clamp(max=object_step) * moving
-        object_disp = to_goal * (advance / goal_distance.clamp_min(1e-9)).unsqueeze(-1)
-        object_pos = object_pos + object_disp
+        scale = goal_distance.clamp(max=object_step).mul_(moving).div_(goal_distance.clamp_min(1e-9))
+        move_x, move_y = to_x * scale, to_y * scale
+        ox, oy = ox + move_x, oy + move_y
         carried = contact & moving.gather(1, selection)  # [B, N]
-        approach = (distance - cfg.contact_radius).clamp(0.0, robot_step) * ~contact
-        walk = offset * (approach / distance.clamp_min(1e-9)).unsqueeze(-1)
-        robot_pos = robot_pos + torch.where(carried.unsqueeze(-1), object_disp.gather(1, index),
-                                            walk)
-    delivered = delivered | (length(goals - object_pos) < cfg.delivery_tolerance)
+        walk = (distance - cfg.contact_radius).clamp_(0.0, robot_step).mul_(~contact)
+        walk = walk.div_(distance.clamp_min(1e-9))
+        rx = rx + torch.where(carried, move_x.gather(1, selection), dx * walk)
+        ry = ry + torch.where(carried, move_y.gather(1, selection), dy * walk)
+    delivered = delivered | (torch.hypot(gx - ox, gy - oy) < cfg.delivery_tolerance)
+    robot_pos, object_pos = torch.stack([rx, ry], -1), torch.stack([ox, oy], -1)
     return robot_pos, object_pos, delivered
 
 
@@ -283,23 +287,37 @@ def nearest_objects(
     Returns index [B, N, k] int64 and valid [B, N, k] bool; slots past the number of undelivered
     objects are invalid and point at object 0.
     """
-    distance = length(object_pos.unsqueeze(1) - robot_pos.unsqueeze(2))  # [B, N, M]
-    distance = distance.masked_fill(delivered.unsqueeze(1), math.inf)
-    return _k_smallest(distance, k)
+    distance = squared_distances(robot_pos, object_pos)  # [B, N, M]
+    return _k_smallest(distance.masked_fill(delivered.unsqueeze(1), math.inf), k)
 
 
 def nearest_robots(robot_pos: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Each robot's k nearest other robots. Returns index, valid [B, N, k]."""
-    distance = length(robot_pos.unsqueeze(1) - robot_pos.unsqueeze(2))  # [B, N, N]
+    distance = squared_distances(robot_pos, robot_pos)  # [B, N, N]
     eye = torch.eye(robot_pos.shape[1], dtype=torch.bool, device=robot_pos.device)
     return _k_smallest(distance.masked_fill(eye, math.inf), k)
 
 
+def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """‖b_q − a_p‖² for a [B, P, 2], b [B, Q, 2]; returns [B, P, Q] (m²). Squared, since only
+    the order matters, and per coordinate, which is faster than a norm over pairs."""
+    dx = b[..., 0].unsqueeze(1) - a[..., 0].unsqueeze(2)
+    dy = b[..., 1].unsqueeze(1) - a[..., 1].unsqueeze(2)
+    return torch.addcmul(dx * dx, dy, dy)
+
+
 def _k_smallest(distance: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    available = min(k, distance.shape[-1])
-    value, index = distance.topk(available, dim=-1, largest=False, sorted=True)
-    if available < k:  # fewer candidates than slots: pad
-        pad = (0, k - available)
+    """Indices of the k smallest entries along the last axis, smallest first (ties: lowest
+    index), by k passes of ``min``, which beat ``topk`` for the small k used here."""
+    values, indices = [], []
+    for _ in range(min(k, distance.shape[-1])):
+        value, index = distance.min(-1, keepdim=True)
+        values.append(value)
+        indices.append(index)
+        distance = distance.scatter(-1, index, math.inf)
+    value, index = torch.cat(values, -1), torch.cat(indices, -1)
+    if index.shape[-1] < k:  # fewer candidates than slots: pad
+        pad = (0, k - index.shape[-1])
         value = torch.nn.functional.pad(value, pad, value=math.inf)
         index = torch.nn.functional.pad(index, pad, value=0)
     valid = value.isfinite()
@@ -359,9 +377,11 @@ def observe(
     parts.append(robot_rel.flatten(2))
     if cfg.observe_priorities:
         # neighbour j's priorities of i's K objects: [B, N, K(robots), K(objects)]
-        neighbour_phi = gather_rows(phi, robot_index).gather(
-            3, object_index.unsqueeze(2).expand(-1, -1, k, -1))
-        parts.append((neighbour_phi * rv * object_valid.unsqueeze(2)).flatten(2))
+        m = phi.shape[-1]
+        flat = robot_index.unsqueeze(-1) * m + object_index.unsqueeze(2)  # into φ as [B, N*M]
+        neighbour_phi = phi.reshape(batch, -1).gather(1, flat.reshape(batch, -1))
+        neighbour_phi = neighbour_phi.view(batch, n, k, k) * rv * object_valid.unsqueeze(2)
+        parts.append(neighbour_phi.flatten(2))
     flags = robot_valid.to(robot_pos.dtype), object_valid.to(robot_pos.dtype)
     parts += [flags[0], object_rel.flatten(2), object_v.flatten(2), goal_rel.flatten(2), flags[1]]
     return torch.cat(parts, -1)
@@ -557,7 +577,8 @@ class TransportEnv(EnvBase):
         reference = spare.scatter(2, index, reference_k)[..., :m]
         pulled = spare.scatter(2, index, 1.0)[..., :m].bool()
         phi = integrate_priorities(s["phi"], reference, pulled, sends, listens, cfg)
-        phi = phi.masked_fill(s["delivered"].unsqueeze(1), 0.0)
+        # Delivered objects' priorities were zeroed when they were delivered and stay 0 here:
+        # nobody is pulled towards them and every broadcast value of theirs is 0.
         return phi, select_objects(phi, s["delivered"]), sends, listens
 
     def _output(self, s: TensorDict, with_reward: bool) -> TensorDict:

@@ -68,23 +68,56 @@ def make_actor(env: EnvBase, depth: int = 4, num_cells: int = 64) -> Probabilist
     )
 
 
-def make_critic(env: EnvBase, depth: int = 4, num_cells: int = 64) -> TensorDictSequential:
+GLOBAL_STATE = [("agents", "phi"), ("objects", "position"), ("objects", "velocity"),
+                ("objects", "delivered"), ("objects", "mass")]
+"""Env state the critic may see besides the observations (``global_state=True``)."""
+
+
+class CriticInput(nn.Module):
+    """Per robot: its scaled observation and its action mapped to [-1, 1]; with global state,
+    followed by every priority, every object's position, velocity, delivery flag and mass."""
+
+    def __init__(self, cfg: TransportConfig, global_state: bool) -> None:
+        super().__init__()
+        self.scale = ObservationScale(cfg)
+        self.global_state = global_state
+        self.center = (cfg.arena_low + cfg.arena_high) / 2
+        self.span = (cfg.arena_high - cfg.arena_low) / 2
+        self.speed, self.heavy = max(cfg.object_speed, 1e-6), cfg.heavy_mass
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, *state: torch.Tensor):
+        parts = [self.scale(obs), 2.0 * action - 1.0]  # [*B, N, F]
+        if self.global_state:
+            phi, position, velocity, delivered, mass = state
+            shared = torch.cat([phi.flatten(-2), ((position - self.center) / self.span).flatten(-2),
+                                (velocity / self.speed).flatten(-2), delivered.flatten(-2).float(),
+                                (mass / self.heavy).flatten(-2)], -1)  # [*B, G]
+            parts.append(shared.unsqueeze(-2).expand(*obs.shape[:-1], shared.shape[-1]))
+        return torch.cat(parts, -1)
+
+    @staticmethod
+    def global_size(cfg: TransportConfig) -> int:
+        return cfg.n_robots * cfg.n_objects + 6 * cfg.n_objects
+
+
+def make_critic(
+    env: EnvBase, depth: int = 4, num_cells: int = 64, global_state: bool = False
+) -> TensorDictSequential:
     """Q(o_1..o_N, a_1..a_N): a centralised MultiAgentMLP over every robot's observation and
-    action, linear output, written to ``("agents", "state_action_value")`` [*B, N, 1]."""
+    action (and, with ``global_state``, the env state of ``GLOBAL_STATE``), linear output,
+    written to ``("agents", "state_action_value")`` [*B, N, 1]."""
     cfg: TransportConfig = env.cfg
     obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
     action_dim = env.full_action_spec_unbatched[env.action_key].shape[-1]
-    scale = ObservationScale(cfg)
-
-    def join(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return torch.cat([scale(obs), 2.0 * action - 1.0], dim=-1)
-
+    inputs = obs_dim + action_dim + (CriticInput.global_size(cfg) if global_state else 0)
+    state_keys = GLOBAL_STATE if global_state else []
     return TensorDictSequential(
-        TensorDictModule(join, in_keys=[OBS, env.action_key], out_keys=[OBS_ACTION]),
+        TensorDictModule(CriticInput(cfg, global_state), in_keys=[OBS, env.action_key, *state_keys],
+                         out_keys=[OBS_ACTION]),
         TensorDictModule(
-            MultiAgentMLP(n_agent_inputs=obs_dim + action_dim, n_agent_outputs=1,
-                          n_agents=cfg.n_robots, centralized=True, share_params=True,
-                          depth=depth, num_cells=num_cells, activation_class=nn.ReLU),
+            MultiAgentMLP(n_agent_inputs=inputs, n_agent_outputs=1, n_agents=cfg.n_robots,
+                          centralized=True, share_params=True, depth=depth, num_cells=num_cells,
+                          activation_class=nn.ReLU),
             in_keys=[OBS_ACTION], out_keys=[Q_VALUE],
         ),
     )
