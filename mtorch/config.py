@@ -16,8 +16,12 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from mtorch.envs.transport import TransportConfig
 
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
-"""The repository's ``conf/`` (the package is installed in editable mode)."""
+REPO_DIR = Path(__file__).resolve().parents[1]
+"""The repository (the package is installed in editable mode)."""
+CONF_DIR = str(REPO_DIR / "conf")
+"""The repository's ``conf/``."""
+REFERENCE_CHECKPOINTS = str(REPO_DIR / "outputs" / "reference" / "checkpoints")
+"""The published actors, ``<method>/seed<k>.pt``."""
 POLICIES = ("learned", "nearest", "one", "nearest_one", "handset")
 
 
@@ -95,8 +99,9 @@ class EvalConfig:
     """Seed of the trial initial states (and of the One policy's draws)."""
     train_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """Training seeds whose checkpoints are evaluated for learned methods."""
-    checkpoint_dir: str = "outputs/reference/checkpoints"
-    """Learned methods load ``<checkpoint_dir>/<method>/seed<k>.pt``."""
+    checkpoint_dir: str = REFERENCE_CHECKPOINTS
+    """Learned methods load ``<checkpoint_dir>/<method>/seed<k>.pt`` (or a run dir's
+    ``<method>/seed<k>/checkpoints/best.pt``); by default the published actors."""
     device: str = "cpu"
     """Where the evaluation runs."""
     threads: int = 1

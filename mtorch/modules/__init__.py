@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from mtorch.config import MethodConfig
+from mtorch.config import REFERENCE_CHECKPOINTS, MethodConfig
 from mtorch.envs import TransportConfig
 from mtorch.modules.scripted import SCRIPTED
 
@@ -17,7 +17,7 @@ def make_policy(
     method: MethodConfig,
     env_cfg: TransportConfig,
     generator: torch.Generator | None = None,
-    checkpoint_dir: str = "outputs/reference/checkpoints",
+    checkpoint_dir: str = REFERENCE_CHECKPOINTS,
     train_seed: int | None = None,
     device: str = "cpu",
 ) -> TensorDictModuleBase:
