@@ -48,8 +48,9 @@ def _peak_rss_mib() -> float:
 
 
 @torch.no_grad()
-def measure(cfg: TransportConfig, num_envs: int, steps: int, warmup: int, pool: int,
-            device: torch.device) -> dict[str, float]:
+def measure(
+    cfg: TransportConfig, num_envs: int, steps: int, warmup: int, pool: int, device: torch.device
+) -> dict[str, float]:
     """Time ``steps`` env steps of ``num_envs`` scenarios after ``warmup`` untimed ones."""
     env = TransportEnv(cfg, num_envs=num_envs, device=str(device), seed=0)
     g = torch.Generator(device=device).manual_seed(0)
@@ -58,8 +59,12 @@ def measure(cfg: TransportConfig, num_envs: int, steps: int, warmup: int, pool: 
         actions = torch.rand(shape, generator=g, device=device)
     else:
         actions = torch.randint(cfg.n_objects, shape, generator=g, device=device)
-    keys = {"action_keys": env.action_keys, "reward_keys": env.reward_keys,
-            "done_keys": env.done_keys, "exclude_action": True}
+    keys = {
+        "action_keys": env.action_keys,
+        "reward_keys": env.reward_keys,
+        "done_keys": env.done_keys,
+        "exclude_action": True,
+    }
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     td = env.reset()
@@ -88,8 +93,13 @@ def measure(cfg: TransportConfig, num_envs: int, steps: int, warmup: int, pool: 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 64, 1024, 8192],
-                        help="numbers of scenarios to measure")
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        nargs="+",
+        default=[1, 64, 1024, 8192],
+        help="numbers of scenarios to measure",
+    )
     parser.add_argument("--steps", type=int, default=200, help="timed steps per config")
     parser.add_argument("--warmup", type=int, default=10, help="untimed steps before timing")
     parser.add_argument("--pool", type=int, default=16, help="distinct pre-drawn action batches")
@@ -97,48 +107,70 @@ def main() -> None:
     parser.add_argument("--n-robots", type=int, default=6)
     parser.add_argument("--n-objects", type=int, default=10)
     parser.add_argument("--action-mode", default="priority", choices=["priority", "select"])
-    parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
-                        help="torch intra-op threads (default: the cores available)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=len(os.sched_getaffinity(0)),
+        help="torch intra-op threads (default: the cores available)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    cfg = TransportConfig(n_robots=args.n_robots, n_objects=args.n_objects,
-                          action_mode=args.action_mode,
-                          horizon=args.steps + args.warmup + 1)  # never truncated while timed
+    cfg = TransportConfig(
+        n_robots=args.n_robots,
+        n_objects=args.n_objects,
+        action_mode=args.action_mode,
+        horizon=args.steps + args.warmup + 1,
+    )  # never truncated while timed
 
-    print(f"TransportEnv (N, M, K) = ({cfg.n_robots}, {cfg.n_objects}, {cfg.n_neighbours}), "
-          f"action_mode={cfg.action_mode}, substeps={cfg.substeps}, device={device}, "
-          f"threads={torch.get_num_threads()}, torch {torch.__version__}")
-    print(f"{args.steps} timed steps after {args.warmup} warm-up steps; loop = env.step + "
-          "step_mdp, random actions drawn beforehand")
+    print(
+        f"TransportEnv (N, M, K) = ({cfg.n_robots}, {cfg.n_objects}, {cfg.n_neighbours}), "
+        f"action_mode={cfg.action_mode}, substeps={cfg.substeps}, device={device}, "
+        f"threads={torch.get_num_threads()}, torch {torch.__version__}"
+    )
+    print(
+        f"{args.steps} timed steps after {args.warmup} warm-up steps; loop = env.step + "
+        "step_mdp, random actions drawn beforehand"
+    )
     load = os.getloadavg()[0]
-    print(f"load average at start {load:.2f} on {os.cpu_count()} cores"
-          + ("  (busy machine: rates are understated)" if load > 0.5 else ""))
+    print(
+        f"load average at start {load:.2f} on {os.cpu_count()} cores"
+        + ("  (busy machine: rates are understated)" if load > 0.5 else "")
+    )
     gpu = device.type == "cuda"
-    header = (f"{'num_envs':>8} | {'calls/s':>9} | {'env-steps/s':>12} | {'robot-steps/s':>13} | "
-              f"{'state MiB':>9} | {'step td MiB':>11} | {'peak RSS MiB':>12}"
-              + (f" | {'peak GPU MiB':>12}" if gpu else ""))
+    header = (
+        f"{'num_envs':>8} | {'calls/s':>9} | {'env-steps/s':>12} | {'robot-steps/s':>13} | "
+        f"{'state MiB':>9} | {'step td MiB':>11} | {'peak RSS MiB':>12}"
+        + (f" | {'peak GPU MiB':>12}" if gpu else "")
+    )
     print(header)
     print("-" * len(header))
     results = []
     for num_envs in args.num_envs:
         r = measure(cfg, num_envs, args.steps, args.warmup, args.pool, device)
         results.append(r)
-        print(f"{num_envs:>8d} | {r['calls_per_s']:>9,.1f} | {r['env_steps_per_s']:>12,.0f} | "
-              f"{r['robot_steps_per_s']:>13,.0f} | {r['state_mib']:>9.2f} | "
-              f"{r['step_td_mib']:>11.2f} | {r['peak_rss_mib']:>12.1f}"
-              + (f" | {r['peak_gpu_mib']:>12.1f}" if gpu else ""), flush=True)
+        print(
+            f"{num_envs:>8d} | {r['calls_per_s']:>9,.1f} | {r['env_steps_per_s']:>12,.0f} | "
+            f"{r['robot_steps_per_s']:>13,.0f} | {r['state_mib']:>9.2f} | "
+            f"{r['step_td_mib']:>11.2f} | {r['peak_rss_mib']:>12.1f}"
+            + (f" | {r['peak_gpu_mib']:>12.1f}" if gpu else ""),
+            flush=True,
+        )
     print("(peak RSS is the process's running maximum, so it includes every earlier row)")
     print(f"load average at end {os.getloadavg()[0]:.2f}")
     at_target = [r for r in results if r["num_envs"] == TARGET_NUM_ENVS]
     if at_target:
         rate = at_target[0]["robot_steps_per_s"]
         verdict = "MET" if rate >= TARGET_ROBOT_STEPS else "NOT met"
-        print(f"target {TARGET_ROBOT_STEPS:,} robot-steps/s at num_envs={TARGET_NUM_ENVS}: "
-              f"{verdict} ({rate:,.0f}, {rate / TARGET_ROBOT_STEPS:.2f}x)")
+        print(
+            f"target {TARGET_ROBOT_STEPS:,} robot-steps/s at num_envs={TARGET_NUM_ENVS}: "
+            f"{verdict} ({rate:,.0f}, {rate / TARGET_ROBOT_STEPS:.2f}x)"
+        )
     else:
-        print(f"target {TARGET_ROBOT_STEPS:,} robot-steps/s at num_envs={TARGET_NUM_ENVS}: "
-              "not measured")
+        print(
+            f"target {TARGET_ROBOT_STEPS:,} robot-steps/s at num_envs={TARGET_NUM_ENVS}: "
+            "not measured"
+        )
 
 
 if __name__ == "__main__":

@@ -33,15 +33,27 @@ def main() -> None:
     from mtorch.train import train  # after set_num_threads
 
     shipped = AlgoConfig()
-    algo = dataclasses.replace(shipped, total_frames=args.frames,
-                               init_random_frames=min(shipped.init_random_frames, args.frames // 4),
-                               buffer_size=min(shipped.buffer_size, args.frames))
+    algo = dataclasses.replace(
+        shipped,
+        total_frames=args.frames,
+        init_random_frames=min(shipped.init_random_frames, args.frames // 4),
+        buffer_size=min(shipped.buffer_size, args.frames),
+    )
     from mtorch.config import MethodConfig
 
-    method = {"ours": MethodConfig(), "local": MethodConfig(global_comm=False),
-              "nocom": MethodConfig(global_comm=False, observe_priorities=False)}[args.method]
-    cfg = TrainConfig(method=method, algo=algo, eval_every=10**12, checkpoint_every=10**12,
-                      eval_trials=1, progress=False)
+    method = {
+        "ours": MethodConfig(),
+        "local": MethodConfig(global_comm=False),
+        "nocom": MethodConfig(global_comm=False, observe_priorities=False),
+    }[args.method]
+    cfg = TrainConfig(
+        method=method,
+        algo=algo,
+        eval_every=10**12,
+        checkpoint_every=10**12,
+        eval_trials=1,
+        progress=False,
+    )
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         metrics = train(cfg, out)
@@ -52,16 +64,20 @@ def main() -> None:
     # projection: collection scales with frames, updates with the frames that are learned from
     per_frame = collect / frames + update / max(learning_frames, 1)
     projected = STUDY_FRAMES * per_frame
-    print(f"settings: num_envs={algo.num_envs} frames_per_batch={algo.frames_per_batch} "
-          f"batch_size={algo.batch_size} updates_per_batch={algo.updates_per_batch} "
-          f"threads={args.threads}")
+    print(
+        f"settings: num_envs={algo.num_envs} frames_per_batch={algo.frames_per_batch} "
+        f"batch_size={algo.batch_size} updates_per_batch={algo.updates_per_batch} "
+        f"threads={args.threads}"
+    )
     print(f"frames run            {frames:>12,d}   ({wall:.1f} s wall)")
     print(f"collected frames/s    {frames / collect:>12,.0f}")
     print(f"optimiser steps/s     {updates / max(update, 1e-9):>12,.1f}")
     print(f"frames/s overall      {frames / (collect + update):>12,.0f}")
     verdict = "met" if projected / 60 <= TARGET_MINUTES else "NOT met"
-    print(f"projected 3e7 frames  {projected / 60:>12.1f} min   (target {TARGET_MINUTES:.0f} min: "
-          f"{verdict})")
+    print(
+        f"projected 3e7 frames  {projected / 60:>12.1f} min   (target {TARGET_MINUTES:.0f} min: "
+        f"{verdict})"
+    )
 
 
 if __name__ == "__main__":

@@ -177,13 +177,27 @@ class AlgoConfig:
     value before its gradient steers the actor)."""
 
     def __post_init__(self) -> None:
-        positive = ("num_envs", "collect_steps", "total_frames", "buffer_size", "batch_size",
-                    "depth", "num_cells", "anneal_frames")
+        positive = (
+            "num_envs",
+            "collect_steps",
+            "total_frames",
+            "buffer_size",
+            "batch_size",
+            "depth",
+            "num_cells",
+            "anneal_frames",
+        )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")
-        for name in ("init_random_frames", "updates_per_batch", "warm_start_frames",
-                     "critic_warmup_frames", "bc_weight", "bc_anneal_frames"):
+        for name in (
+            "init_random_frames",
+            "updates_per_batch",
+            "warm_start_frames",
+            "critic_warmup_frames",
+            "bc_weight",
+            "bc_anneal_frames",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
         if not 0 <= self.gamma <= 1:
@@ -279,8 +293,10 @@ def _reject_unknown(node: Any, schema: Any, prefix: str) -> None:
         hints = _type_hints(schema)
         for key in node:
             if key not in fields:
-                raise ValueError(f"unknown config key {prefix + str(key)!r}; "
-                                 f"{schema.__name__} has {sorted(fields)}")
+                raise ValueError(
+                    f"unknown config key {prefix + str(key)!r}; "
+                    f"{schema.__name__} has {sorted(fields)}"
+                )
             _reject_unknown(node[key], hints.get(key), f"{prefix}{key}.")
     elif getattr(schema, "__origin__", None) is dict:
         value_type = schema.__args__[1]

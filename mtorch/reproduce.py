@@ -79,13 +79,22 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
 
     start = time.perf_counter()
     # learned methods are evaluated when every seed trained; the others are listed as failed
-    trained = [m for m in cfg.eval_methods
-               if m not in LEARNED or (m in cfg.methods and m not in incomplete)]
+    trained = [
+        m
+        for m in cfg.eval_methods
+        if m not in LEARNED or (m in cfg.methods and m not in incomplete)
+    ]
     eval_ok, eval_log = _run(
-        ["mtorch.eval", f"methods=[{','.join(trained)}]", f"train_seeds=[{','.join(map(str, cfg.seeds))}]",
-         f"checkpoint_dir={output_dir / 'train'}", f"hydra.run.dir={output_dir / 'eval'}",
-         *cfg.eval_overrides],
-        output_dir / "eval" / "stdout.log")
+        [
+            "mtorch.eval",
+            f"methods=[{','.join(trained)}]",
+            f"train_seeds=[{','.join(map(str, cfg.seeds))}]",
+            f"checkpoint_dir={output_dir / 'train'}",
+            f"hydra.run.dir={output_dir / 'eval'}",
+            *cfg.eval_overrides,
+        ],
+        output_dir / "eval" / "stdout.log",
+    )
     timing["eval_s"] = time.perf_counter() - start
     if not eval_ok:
         failed.append(eval_log)
@@ -105,18 +114,33 @@ def _train(cfg: ReproduceConfig, root: Path, method: str, seed: int) -> tuple[bo
     log = run_dir / "stdout.log"
     if (run_dir / "checkpoints" / "actor.pt").is_file():
         return True, log
-    return _run(["mtorch.train", f"method={method}", f"seed={seed}", f"algo={cfg.algo}",
-                 "threads=1", "progress=false", "resume=true", f"hydra.run.dir={run_dir}",
-                 *cfg.train_overrides], log)
+    return _run(
+        [
+            "mtorch.train",
+            f"method={method}",
+            f"seed={seed}",
+            f"algo={cfg.algo}",
+            "threads=1",
+            "progress=false",
+            "resume=true",
+            f"hydra.run.dir={run_dir}",
+            *cfg.train_overrides,
+        ],
+        log,
+    )
 
 
 def _run(module_and_args: list[str], log: Path) -> tuple[bool, Path]:
     """Run ``python -m <module> <args>`` with its output in ``log``; True if it succeeded."""
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "w") as out:
-        result = subprocess.run([sys.executable, "-m", *module_and_args], stdout=out,
-                                stderr=subprocess.STDOUT, env={**os.environ, "HYDRA_FULL_ERROR": "1"},
-                                check=False)
+        result = subprocess.run(
+            [sys.executable, "-m", *module_and_args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "HYDRA_FULL_ERROR": "1"},
+            check=False,
+        )
     return result.returncode == 0, log
 
 
@@ -127,8 +151,12 @@ def _report(cfg: ReproduceConfig, output_dir: Path) -> None:
     from mtorch.eval.training import read_curves
 
     results = pd.read_csv(output_dir / "eval" / "results.csv").astype({"seed": "Int64"})
-    curves = read_curves(output_dir / "train") if any((output_dir / "train").glob("*/seed*")) else None
-    write_report(results, output_dir / "report", curves=curves, episode=_example_episode(cfg, output_dir))
+    curves = (
+        read_curves(output_dir / "train") if any((output_dir / "train").glob("*/seed*")) else None
+    )
+    write_report(
+        results, output_dir / "report", curves=curves, episode=_example_episode(cfg, output_dir)
+    )
 
 
 def _example_episode(cfg: ReproduceConfig, output_dir: Path) -> dict | None:
@@ -148,8 +176,9 @@ def _example_episode(cfg: ReproduceConfig, output_dir: Path) -> dict | None:
         return None
     method = MethodConfig(**torch.load(path, weights_only=False)["config"]["method"])
     env_cfg = method.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
-    policy = make_policy(name, method, env_cfg, checkpoint_dir=str(output_dir / "train"),
-                         train_seed=seed)
+    policy = make_policy(
+        name, method, env_cfg, checkpoint_dir=str(output_dir / "train"), train_seed=seed
+    )
     return record_episode(env_cfg, policy, seed=0, steps=env_cfg.horizon)
 
 

@@ -41,8 +41,12 @@ register_configs()
 
 EXPERT = ("agents", "expert_action")  # the hand-set action, target of the cloning term
 STORED_KEYS = [  # what a transition keeps in the replay buffer
-    ("agents", "observation"), ("agents", "action"), ("next", "agents", "observation"),
-    ("next", "agents", "reward"), ("next", "agents", "done"), ("next", "agents", "terminated"),
+    ("agents", "observation"),
+    ("agents", "action"),
+    ("next", "agents", "observation"),
+    ("next", "agents", "reward"),
+    ("next", "agents", "done"),
+    ("next", "agents", "terminated"),
     EXPERT,
 ]
 
@@ -65,39 +69,63 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     # -- modules ---------------------------------------------------------------------------
     actor = make_actor(env, algo.depth, algo.num_cells).to(cfg.device)
     critic = make_critic(env, algo.depth, algo.num_cells, algo.critic_state).to(cfg.device)
-    stored = STORED_KEYS + (GLOBAL_STATE + [("next", *k) for k in GLOBAL_STATE]
-                            if algo.critic_state else [])
+    stored = STORED_KEYS + (
+        GLOBAL_STATE + [("next", *k) for k in GLOBAL_STATE] if algo.critic_state else []
+    )
     noise = AdditiveGaussianModule(
         spec=env.full_action_spec_unbatched[env.action_key].to(cfg.device),
-        sigma_init=float(algo.sigma_init), sigma_end=float(algo.sigma_end),
-        annealing_num_steps=algo.anneal_frames, action_key=env.action_key, device=cfg.device,
+        sigma_init=float(algo.sigma_init),
+        sigma_end=float(algo.sigma_end),
+        annealing_num_steps=algo.anneal_frames,
+        action_key=env.action_key,
+        device=cfg.device,
     )
     explore = TensorDictSequential(actor, noise)
 
     # -- loss and target updates -------------------------------------------------------------
-    loss = DDPGLoss(actor_network=actor, value_network=critic, delay_actor=True,
-                    delay_value=True, loss_function="l2")
-    loss.set_keys(state_action_value=("agents", "state_action_value"),
-                  reward=env.reward_key, done=("agents", "done"),
-                  terminated=("agents", "terminated"))
+    loss = DDPGLoss(
+        actor_network=actor,
+        value_network=critic,
+        delay_actor=True,
+        delay_value=True,
+        loss_function="l2",
+    )
+    loss.set_keys(
+        state_action_value=("agents", "state_action_value"),
+        reward=env.reward_key,
+        done=("agents", "done"),
+        terminated=("agents", "terminated"),
+    )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
     target_update = SoftUpdate(loss, tau=algo.tau)
     optimisers = {
-        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(),
-                                  lr=algo.actor_lr),
-        "critic": torch.optim.Adam(loss.value_network_params.flatten_keys().values(),
-                                   lr=algo.critic_lr),
+        "actor": torch.optim.Adam(
+            loss.actor_network_params.flatten_keys().values(), lr=algo.actor_lr
+        ),
+        "critic": torch.optim.Adam(
+            loss.value_network_params.flatten_keys().values(), lr=algo.critic_lr
+        ),
     }
 
     expert = HandsetPolicy(env_cfg.n_neighbours, action_key=EXPERT)
 
     # -- buffer ----------------------------------------------------------------------------
-    buffer = ReplayBuffer(storage=LazyTensorStorage(algo.buffer_size, device=cfg.device),
-                          sampler=RandomSampler(), batch_size=algo.batch_size)
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(algo.buffer_size, device=cfg.device),
+        sampler=RandomSampler(),
+        batch_size=algo.batch_size,
+    )
 
     # -- resume, or warm start ---------------------------------------------------------------
-    counters = {"frames": 0, "iterations": 0, "episodes": 0, "updates": 0, "last_eval": 0,
-                "last_checkpoint": 0, "wall_time": 0.0}
+    counters = {
+        "frames": 0,
+        "iterations": 0,
+        "episodes": 0,
+        "updates": 0,
+        "last_eval": 0,
+        "last_checkpoint": 0,
+        "wall_time": 0.0,
+    }
     episode_sums = torch.zeros(algo.num_envs, 2, device=cfg.device)  # running R1, R2
     rng_state = None
     metrics: dict[str, float] = {}
@@ -113,26 +141,48 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     elif algo.warm_start == "handset":
         from mtorch.warm_start import clone_handset
 
-        metrics.update(clone_handset(actor, env_cfg, algo, cfg.device, buffer,
-                                     seed=cfg.seed + 7919, stored_keys=stored,
-                                     prepare=_with_agent_done))
+        metrics.update(
+            clone_handset(
+                actor,
+                env_cfg,
+                algo,
+                cfg.device,
+                buffer,
+                seed=cfg.seed + 7919,
+                stored_keys=stored,
+                prepare=_with_agent_done,
+            )
+        )
 
     # -- collector -------------------------------------------------------------------------
     remaining = algo.total_frames - counters["frames"]
     collector = Collector(
-        env, explore, frames_per_batch=algo.frames_per_batch,
+        env,
+        explore,
+        frames_per_batch=algo.frames_per_batch,
         total_frames=max(remaining, algo.frames_per_batch),
         init_random_frames=max(algo.init_random_frames - counters["frames"], 0),
-        device=cfg.device, auto_register_policy_transforms=False,
+        device=cfg.device,
+        auto_register_policy_transforms=False,
     )
     if rng_state is not None:
         torch.set_rng_state(rng_state)
 
     # -- logging ---------------------------------------------------------------------------
-    logger = get_logger(cfg.logger, logger_name=str(output_dir), experiment_name="train",
-                        wandb_kwargs={"config": OmegaConf.to_container(OmegaConf.structured(cfg))})
-    bar = tqdm(total=algo.total_frames, initial=counters["frames"], unit="frame",
-               disable=not cfg.progress, dynamic_ncols=True, mininterval=10.0)
+    logger = get_logger(
+        cfg.logger,
+        logger_name=str(output_dir),
+        experiment_name="train",
+        wandb_kwargs={"config": OmegaConf.to_container(OmegaConf.structured(cfg))},
+    )
+    bar = tqdm(
+        total=algo.total_frames,
+        initial=counters["frames"],
+        unit="frame",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+        mininterval=10.0,
+    )
     clock = time.perf_counter()
 
     # -- loop ------------------------------------------------------------------------------
@@ -167,8 +217,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
                     opt.zero_grad(set_to_none=True)
                 total.backward()
                 for group in optimisers.values():
-                    torch.nn.utils.clip_grad_norm_(group.param_groups[0]["params"],
-                                                   algo.max_grad_norm)
+                    torch.nn.utils.clip_grad_norm_(
+                        group.param_groups[0]["params"], algo.max_grad_norm
+                    )
                     group.step()
                 target_update.step()
                 counters["updates"] += 1
@@ -197,15 +248,19 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
                 counters["best"]["frames"] = counters["frames"]
                 _save_actor(ckpt_dir / "best.pt", actor, cfg, env_cfg)
         bar.update(data.numel())
-        bar.set_description(f"R1={metrics.get('train/R1', math.nan):.2f} "
-                            f"R2={metrics.get('train/R2', math.nan):.1f}", refresh=False)
+        bar.set_description(
+            f"R1={metrics.get('train/R1', math.nan):.2f} "
+            f"R2={metrics.get('train/R2', math.nan):.1f}",
+            refresh=False,
+        )
 
         done = counters["frames"] >= algo.total_frames
         if done or counters["frames"] - counters["last_checkpoint"] >= cfg.checkpoint_every:
             counters["last_checkpoint"] = counters["frames"]
             clock, counters["wall_time"] = time.perf_counter(), elapsed
-            _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer,
-                             counters, episode_sums)
+            _save_checkpoint(
+                ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer, counters, episode_sums
+            )
         if done:
             break
         tick = time.perf_counter()
@@ -219,8 +274,10 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     metrics.update(evaluation)
     _save_actor(ckpt_dir / "actor.pt", actor, cfg, env_cfg)
     if _better(evaluation, counters.get("best")):
-        counters["best"] = {**{k: evaluation[k] for k in ("eval/SR", "eval/TT")},
-                            "frames": counters["frames"]}
+        counters["best"] = {
+            **{k: evaluation[k] for k in ("eval/SR", "eval/TT")},
+            "frames": counters["frames"],
+        }
         _save_actor(ckpt_dir / "best.pt", actor, cfg, env_cfg)
     metrics.update({f"best/{k.split('/')[-1]}": v for k, v in counters["best"].items()})
     metrics["train/frames"] = counters["frames"]
@@ -285,8 +342,9 @@ def _evaluate(actor, cfg: TrainConfig, env_cfg) -> dict[str, float]:
     """SR and TT at the training cell over held-out trials (SPEC §4)."""
     eval_cfg = dataclasses.replace(env_cfg, horizon=cfg.eval_horizon)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        result = evaluate_cell(eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor,
-                               cfg.device)
+        result = evaluate_cell(
+            eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor, cfg.device
+        )
     return {f"eval/{k}": v for k, v in result.items()}
 
 

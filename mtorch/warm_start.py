@@ -42,17 +42,24 @@ def clone_handset(
     ``buffer`` (after ``prepare``), and fit ``actor`` to its actions by mean squared error.
     Returns the final cloning loss as ``{"warm_start/mse": ...}``."""
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)
-    collector = Collector(env, HandsetPolicy(env_cfg.n_neighbours),
-                          frames_per_batch=algo.frames_per_batch,
-                          total_frames=algo.warm_start_frames, device=device,
-                          auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        HandsetPolicy(env_cfg.n_neighbours),
+        frames_per_batch=algo.frames_per_batch,
+        total_frames=algo.warm_start_frames,
+        device=device,
+        auto_register_policy_transforms=False,
+    )
     observations, actions = [], []
     for data in collector:
         data = prepare(data, env)
         data.set(("agents", "expert_action"), data.get(env.action_key))
         buffer.extend(data.select(*stored_keys).reshape(-1))
-        observations.append(data.get(("agents", "observation")).reshape(-1, *data.get(
-            ("agents", "observation")).shape[-2:]))
+        observations.append(
+            data.get(("agents", "observation")).reshape(
+                -1, *data.get(("agents", "observation")).shape[-2:]
+            )
+        )
         actions.append(data.get(env.action_key).reshape(-1, *data.get(env.action_key).shape[-2:]))
     collector.shutdown()
     obs = torch.cat(observations)  # [F, N, obs_dim]
@@ -67,7 +74,7 @@ def clone_handset(
     for _ in range(epochs):
         order = torch.randperm(obs.shape[0], device=obs.device)
         for start in range(0, obs.shape[0] - batch + 1, batch):
-            index = order[start:start + batch]
+            index = order[start : start + batch]
             td = TensorDict({("agents", "observation"): obs[index]}, batch_size=[batch])
             mse = torch.nn.functional.mse_loss(actor(td).get(env.action_key), target[index])
             optimiser.zero_grad(set_to_none=True)

@@ -53,8 +53,14 @@ def _td_equal(a: TensorDictBase, b: TensorDictBase) -> bool:
 
 def _next_step(env: TransportEnv, td: TensorDictBase) -> TensorDictBase:
     """What a user loop does between steps; keeps the policies' memory keys."""
-    return step_mdp(td, keep_other=True, exclude_action=True, action_keys=env.action_keys,
-                    reward_keys=env.reward_keys, done_keys=env.done_keys)
+    return step_mdp(
+        td,
+        keep_other=True,
+        exclude_action=True,
+        action_keys=env.action_keys,
+        reward_keys=env.reward_keys,
+        done_keys=env.done_keys,
+    )
 
 
 @pytest.fixture
@@ -105,8 +111,9 @@ def set_state() -> Callable[..., TensorDictBase]:
         for key, value in values.items():
             old = state.get(key)
             state.set(key, torch.as_tensor(value, dtype=old.dtype).reshape(old.shape))
-        index, valid = nearest_objects(state["robot_pos"], state["object_pos"],
-                                       state["delivered"], env.cfg.n_neighbours)
+        index, valid = nearest_objects(
+            state["robot_pos"], state["object_pos"], state["delivered"], env.cfg.n_neighbours
+        )
         state.set("object_index", index)
         state.set("object_valid", valid)
         env._state = state

@@ -105,7 +105,10 @@ def test_method_env_config_sets_the_variant_and_nothing_else():
     base = TransportConfig(n_robots=4, heavy_prob=0.25)
     variant = MethodConfig(global_comm=False, observe_priorities=False).env_config(base)
     assert (variant.global_comm, variant.observe_priorities, variant.priority_dynamics) == (
-        False, False, True)
+        False,
+        False,
+        True,
+    )
     assert variant.action_mode == "priority"
     assert dataclasses.replace(variant, global_comm=True, observe_priorities=True) == base
     assert MethodConfig(policy="one").env_config(base).action_mode == "select"
@@ -137,8 +140,7 @@ def test_every_method_yaml_composes(compose_eval, name):
     cfg = to_typed(compose_eval([f"+method@method_defs.probe={name}"]), EvalConfig)
     method = cfg.method_defs["probe"]
     assert isinstance(method, MethodConfig)
-    flags = (method.policy, method.global_comm, method.observe_priorities,
-             method.priority_dynamics)
+    flags = (method.policy, method.global_comm, method.observe_priorities, method.priority_dynamics)
     assert flags == EXPECTED_METHODS.get(name, flags)
     assert method == cfg.method_defs[name]  # same as the entry eval.yaml composes
 
@@ -158,8 +160,17 @@ def test_every_grid_yaml_composes(compose_eval, name):
 
 
 def test_overrides_reach_the_typed_config(compose_eval):
-    cfg = to_typed(compose_eval(["env.heavy_prob=0.75", "env.n_neighbours=3", "trials=7",
-                                 "method_defs.nearest_one.stuck_threshold=2.5"]), EvalConfig)
+    cfg = to_typed(
+        compose_eval(
+            [
+                "env.heavy_prob=0.75",
+                "env.n_neighbours=3",
+                "trials=7",
+                "method_defs.nearest_one.stuck_threshold=2.5",
+            ]
+        ),
+        EvalConfig,
+    )
     assert cfg.env.heavy_prob == 0.75 and cfg.env.n_neighbours == 3 and cfg.trials == 7
     assert cfg.method_defs["nearest_one"].stuck_threshold == 2.5
 
@@ -169,8 +180,10 @@ def test_misspelt_key_fails_in_hydra(compose_eval):
         compose_eval(["env.heavy_prb=0.3"])
 
 
-@pytest.mark.parametrize("override", ["+env.unknown=1", "+method_defs.local.unknown=1",
-                                      "+grids.A.unknown=[1]", "+unknown=1"])
+@pytest.mark.parametrize(
+    "override",
+    ["+env.unknown=1", "+method_defs.local.unknown=1", "+grids.A.unknown=[1]", "+unknown=1"],
+)
 def test_added_unknown_key_is_rejected(compose_eval, override):
     # Hydra accepts "+key=value" and OmegaConf.to_object would drop it: to_typed must refuse
     with pytest.raises((ConfigCompositionException, ValueError), match="unknown"):
@@ -189,9 +202,13 @@ def test_unknown_method_fails_with_a_clear_message(compose_eval):
 
 @pytest.mark.parametrize(
     "override,shown",
-    [("env.heavy_prob=1.5", "heavy_prob=1.5"), ("env.n_robots=0", "n_robots=0"),
-     ("env.action_mode=bogus", "bogus"), ("method_defs.one.policy=bogus", "bogus"),
-     ("trials=0", "trials=0")],
+    [
+        ("env.heavy_prob=1.5", "heavy_prob=1.5"),
+        ("env.n_robots=0", "n_robots=0"),
+        ("env.action_mode=bogus", "bogus"),
+        ("method_defs.one.policy=bogus", "bogus"),
+        ("trials=0", "trials=0"),
+    ],
 )
 def test_bad_value_through_hydra_names_key_and_value(compose_eval, override, shown):
     with pytest.raises(ValueError, match=shown):

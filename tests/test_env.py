@@ -94,9 +94,14 @@ def test_shapes_of_every_key(make_env, random_actions, variant, num_envs):
         assert reset.get(key).dtype == dtype, key
 
     action = random_actions(env, torch.Generator().manual_seed(0))
-    width, dtype = ((cfg.action_dim, torch.float32) if cfg.action_mode == "priority"
-                    else (1, torch.int64))
-    assert action.get(env.action_key).shape == env.full_action_spec[env.action_key].shape == (b, n, width)
+    width, dtype = (
+        (cfg.action_dim, torch.float32) if cfg.action_mode == "priority" else (1, torch.int64)
+    )
+    assert (
+        action.get(env.action_key).shape
+        == env.full_action_spec[env.action_key].shape
+        == (b, n, width)
+    )
     assert env.full_action_spec[env.action_key].dtype == dtype
     after = env.step(reset.update(action)).get("next")
     expected[("agents", "reward")] = ((b, n, 1), torch.float32)
@@ -143,9 +148,15 @@ def test_truncated_at_horizon(make_env, random_actions, next_step):
 def _one_period(cfg, robots, objects, mass, selection, delivered=None):
     m = len(objects)
     delivered = [False] * m if delivered is None else delivered
-    return physics_period(_tensor(robots), _tensor(objects), _tensor(mass),
-                          _tensor(delivered, torch.bool), _tensor(selection, torch.int64),
-                          goal_positions(cfg, CPU), cfg)
+    return physics_period(
+        _tensor(robots),
+        _tensor(objects),
+        _tensor(mass),
+        _tensor(delivered, torch.bool),
+        _tensor(selection, torch.int64),
+        goal_positions(cfg, CPU),
+        cfg,
+    )
 
 
 def test_goals_evenly_spaced_on_circle():
@@ -230,8 +241,13 @@ def test_objects_never_overshoot_their_goal(fast):
 
 def test_delivered_object_stays_put_and_priority_is_zeroed(make_env, set_state, next_step):
     env = make_env(n_robots=2, n_objects=2)  # goal 0 at (9, 5), goal 1 at (1, 5)
-    td = set_state(env, robot_pos=[[8.8, 5.0], [4.0, 4.0]], object_pos=[[8.9, 5.0], [5.0, 3.0]],
-                   mass=[1.0, 1.0], phi=[[1.0, 0.0], [1.0, 0.0]])
+    td = set_state(
+        env,
+        robot_pos=[[8.8, 5.0], [4.0, 4.0]],
+        object_pos=[[8.9, 5.0], [5.0, 3.0]],
+        mass=[1.0, 1.0],
+        phi=[[1.0, 0.0], [1.0, 0.0]],
+    )
     # every robot wants object 0 as much as it can, step after step
     push = _action(env, [[1.0, 1.0, 1.0, 1.0]] * 2)
     td = env.step(td.update(push))
@@ -257,8 +273,12 @@ def test_delivered_object_stays_put_and_priority_is_zeroed(make_env, set_state, 
 def test_reward_terms_motion_count_and_stuck_time(make_env, set_state, next_step):
     env = make_env(n_robots=3, n_objects=3, action_mode="select")
     # robots 0 and 1 each at a light object, robot 2 alone at a heavy one
-    td = set_state(env, robot_pos=[[4.9, 5.0], [5.0, 3.9], [6.0, 6.9]],
-                   object_pos=[[5.0, 5.0], [5.0, 4.0], [6.0, 7.0]], mass=[1.0, 1.0, 3.0])
+    td = set_state(
+        env,
+        robot_pos=[[4.9, 5.0], [5.0, 3.9], [6.0, 6.9]],
+        object_pos=[[5.0, 5.0], [5.0, 4.0], [6.0, 7.0]],
+        mass=[1.0, 1.0, 3.0],
+    )
     act = _action(env, [[0], [1], [2]])
     for step in (1, 2):
         td = env.step(td.update(act))
@@ -372,19 +392,24 @@ def test_communication_gates_close_while_the_selected_object_moves():
     assert sends.tolist() == [[True, True, False, False]]
     assert not listens.any()  # Local: nobody listens
     # exactly 0.5 is not "> 0.5"
-    sends, listens = communication_gates(torch.tensor([[0.5]]), torch.tensor([[0.5]]),
-                                         torch.tensor([[False]]), True)
+    sends, listens = communication_gates(
+        torch.tensor([[0.5]]), torch.tensor([[0.5]]), torch.tensor([[False]]), True
+    )
     assert not sends.any() and not listens.any()
 
 
 @pytest.mark.parametrize("variant", ["ours", "local"])
-def test_gates_in_env_follow_the_selected_objects_motion(make_env, set_state, next_step,
-                                                         variant):
+def test_gates_in_env_follow_the_selected_objects_motion(make_env, set_state, next_step, variant):
     env = make_env(n_robots=2, n_objects=2, **VARIANTS[variant])  # goals (9, 5) and (1, 5)
     # robot 0 in contact with light object 0, which it already prefers; robot 1 1.5 m from
     # object 1, both far from anything else
-    td = set_state(env, robot_pos=[[5.9, 5.0], [3.0, 6.5]], object_pos=[[6.0, 5.0], [3.0, 5.0]],
-                   mass=[1.0, 1.0], phi=[[1.0, 0.0], [0.0, 1.0]])
+    td = set_state(
+        env,
+        robot_pos=[[5.9, 5.0], [3.0, 6.5]],
+        object_pos=[[6.0, 5.0], [3.0, 5.0]],
+        mass=[1.0, 1.0],
+        phi=[[1.0, 0.0], [0.0, 1.0]],
+    )
     # robot 0 sends and listens; robot 1 keeps c on its object, sends and listens
     gates_open = _action(env, [[1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 1.0, 1.0]])
     td = env.step(td.update(gates_open))
@@ -403,8 +428,13 @@ def test_gates_in_env_follow_the_selected_objects_motion(make_env, set_state, ne
 
 def test_non_listener_ignores_broadcast_in_env(make_env, set_state):
     env = make_env(n_robots=2, n_objects=2)
-    td = set_state(env, robot_pos=[[4.0, 4.0], [6.0, 6.0]], object_pos=[[3.0, 3.0], [7.0, 7.0]],
-                   mass=[3.0, 3.0], phi=[[0.2, 0.7], [0.9, 0.1]])
+    td = set_state(
+        env,
+        robot_pos=[[4.0, 4.0], [6.0, 6.0]],
+        object_pos=[[3.0, 3.0], [7.0, 7.0]],
+        mass=[3.0, 3.0],
+        phi=[[0.2, 0.7], [0.9, 0.1]],
+    )
     # robot 0 sends only, robot 1 listens only; both keep c equal to their own priorities
     own = td.get(("agents", "phi")).gather(2, env._state["object_index"])[0]
     action = torch.cat([own, torch.tensor([[1.0, 0.0], [0.0, 1.0]])], -1)
@@ -424,8 +454,13 @@ def test_reference_pulls_the_last_object_whatever_its_index(make_env, set_state,
     env = make_env(n_robots=1, n_objects=2)  # K = 2 > one object left
     delivered = [True, True]
     delivered[left] = False
-    td = set_state(env, robot_pos=[[5.0, 5.0]], object_pos=[[4.0, 4.0], [6.0, 6.0]],
-                   mass=[3.0, 3.0], delivered=delivered)
+    td = set_state(
+        env,
+        robot_pos=[[5.0, 5.0]],
+        object_pos=[[4.0, 4.0], [6.0, 6.0]],
+        mass=[3.0, 3.0],
+        delivered=delivered,
+    )
     after = env.step(td.update(_action(env, [[1.0, 1.0, 0.0, 0.0]]))).get("next")
     pulled = 1 - (1 - env.cfg.k_phi * env.cfg.dt) ** env.cfg.substeps  # 0 → c = 1
     assert after.get(("agents", "phi"))[0, 0, left].item() == pytest.approx(pulled, abs=1e-5)
@@ -441,8 +476,14 @@ def test_reference_pulls_when_fewer_objects_than_neighbour_slots(make_env, set_s
 def test_robot_can_select_object_0_when_fewer_than_k_remain(make_env, set_state, next_step):
     env = make_env(n_robots=1, n_objects=3, n_neighbours=3)
     # object 0 is the nearest of the two left; φ starts in favour of object 1
-    td = set_state(env, robot_pos=[[5.0, 5.0]], object_pos=[[5.5, 5.0], [3.0, 3.0], [7.0, 7.0]],
-                   mass=[3.0, 3.0, 3.0], delivered=[False, False, True], phi=[[0.0, 0.5, 0.0]])
+    td = set_state(
+        env,
+        robot_pos=[[5.0, 5.0]],
+        object_pos=[[5.5, 5.0], [3.0, 3.0], [7.0, 7.0]],
+        mass=[3.0, 3.0, 3.0],
+        delivered=[False, False, True],
+        phi=[[0.0, 0.5, 0.0]],
+    )
     want_nearest = _action(env, [[1.0, 0.0, 0.0, 0.0, 0.0]])  # c = 1 for the nearest, 0 else
     for _ in range(15):
         td = next_step(env, env.step(td.update(want_nearest)))
@@ -466,8 +507,9 @@ def _run(env, random_actions, next_step, steps, seed, td=None):
 
 
 @pytest.mark.parametrize("variant", ["ours", "select"])
-def test_partial_reset_leaves_other_scenarios_bit_identical(make_env, random_actions, next_step,
-                                                            td_equal, variant):
+def test_partial_reset_leaves_other_scenarios_bit_identical(
+    make_env, random_actions, next_step, td_equal, variant
+):
     env = make_env(num_envs=4, **VARIANTS[variant])
     _, td = _run(env, random_actions, next_step, 3, seed=0)
     before = td.clone()
@@ -485,8 +527,9 @@ def test_partial_reset_leaves_other_scenarios_bit_identical(make_env, random_act
     assert not fresh.get("done").any()
 
 
-def test_partial_reset_then_steps_match_a_run_without_reset(make_env, random_actions, next_step,
-                                                            td_equal):
+def test_partial_reset_then_steps_match_a_run_without_reset(
+    make_env, random_actions, next_step, td_equal
+):
     control, reset = make_env(num_envs=4, seed=5), make_env(num_envs=4, seed=5)
     _, td_control = _run(control, random_actions, next_step, 3, seed=1)
     _, td_reset = _run(reset, random_actions, next_step, 3, seed=1)
@@ -498,20 +541,23 @@ def test_partial_reset_then_steps_match_a_run_without_reset(make_env, random_act
     ran_reset, _ = _run(reset, random_actions, next_step, 4, seed=2, td=td_reset)
     for a, b in zip(ran_control, ran_reset):
         assert td_equal(a[keep], b[keep])
-        assert not torch.equal(a.get(("next", "agents", "position"))[1],
-                               b.get(("next", "agents", "position"))[1])
+        assert not torch.equal(
+            a.get(("next", "agents", "position"))[1], b.get(("next", "agents", "position"))[1]
+        )
 
 
 @pytest.mark.parametrize("variant", ["ours", "nodynamics", "select"])
-def test_same_seed_same_rollout_other_seed_differs(make_env, random_actions, next_step, td_equal,
-                                                   variant):
+def test_same_seed_same_rollout_other_seed_differs(
+    make_env, random_actions, next_step, td_equal, variant
+):
     changes = VARIANTS[variant]
     first, _ = _run(make_env(num_envs=3, seed=11, **changes), random_actions, next_step, 20, 0)
     again, _ = _run(make_env(num_envs=3, seed=11, **changes), random_actions, next_step, 20, 0)
     other, _ = _run(make_env(num_envs=3, seed=12, **changes), random_actions, next_step, 20, 0)
     assert all(td_equal(a, b) for a, b in zip(first, again))
-    assert not torch.equal(first[0].get(("agents", "position")),
-                           other[0].get(("agents", "position")))
+    assert not torch.equal(
+        first[0].get(("agents", "position")), other[0].get(("agents", "position"))
+    )
     assert not all(td_equal(a, b) for a, b in zip(first, other))
 
 
@@ -575,8 +621,10 @@ def _dist(a, b) -> float:
 
 def _ref_goals(cfg: TransportConfig) -> list[list[float]]:
     m, (cx, cy), r = cfg.n_objects, cfg.goal_center, cfg.goal_radius
-    return [[cx + r * math.cos(2 * math.pi * l / m), cy + r * math.sin(2 * math.pi * l / m)]
-            for l in range(m)]
+    return [
+        [cx + r * math.cos(2 * math.pi * l / m), cy + r * math.sin(2 * math.pi * l / m)]
+        for l in range(m)
+    ]
 
 
 def _ref_physics(robot_pos, object_pos, mass, delivered, selection, cfg):
@@ -611,8 +659,10 @@ def _ref_physics(robot_pos, object_pos, mass, delivered, selection, cfg):
                 else:  # walk straight at the object, stopping at the contact radius
                     d = _dist(r[i], o[l])
                     walk = min(d - cfg.contact_radius, cfg.robot_speed * dt) / d
-                    r[i] = [r[i][0] + (o[l][0] - r[i][0]) * walk,
-                            r[i][1] + (o[l][1] - r[i][1]) * walk]
+                    r[i] = [
+                        r[i][0] + (o[l][0] - r[i][0]) * walk,
+                        r[i][1] + (o[l][1] - r[i][1]) * walk,
+                    ]
             o = [[o[l][0] + disp[l][0], o[l][1] + disp[l][1]] for l in range(m)]
         for l in range(m):
             if _dist(o[l], goals[l]) < cfg.delivery_tolerance:
@@ -731,15 +781,18 @@ def _ref_k_nearest(points, me, excluded, k):
 def test_nearest_objects_matches_loop_reference(k):
     g = torch.Generator().manual_seed(5)
     b, n, m = 16, 3, 4
-    robot_pos, object_pos = 10 * torch.rand(b, n, 2, generator=g), 10 * torch.rand(b, m, 2,
-                                                                                  generator=g)
+    robot_pos, object_pos = (
+        10 * torch.rand(b, n, 2, generator=g),
+        10 * torch.rand(b, m, 2, generator=g),
+    )
     delivered = torch.rand(b, m, generator=g) < 0.4
     delivered[0] = True  # nothing left
     index, valid = nearest_objects(robot_pos, object_pos, delivered, k)
     for s in range(b):
         for i in range(n):
-            ref_index, ref_valid = _ref_k_nearest(object_pos[s].tolist(), robot_pos[s, i].tolist(),
-                                                  delivered[s].tolist(), k)
+            ref_index, ref_valid = _ref_k_nearest(
+                object_pos[s].tolist(), robot_pos[s, i].tolist(), delivered[s].tolist(), k
+            )
             assert index[s, i].tolist() == ref_index
             assert valid[s, i].tolist() == ref_valid
 
@@ -752,8 +805,9 @@ def test_nearest_robots_matches_loop_reference(n):
     for s in range(8):
         for i in range(n):
             others = [j == i for j in range(n)]
-            ref_index, ref_valid = _ref_k_nearest(robot_pos[s].tolist(), robot_pos[s, i].tolist(),
-                                                  others, 2)
+            ref_index, ref_valid = _ref_k_nearest(
+                robot_pos[s].tolist(), robot_pos[s, i].tolist(), others, 2
+            )
             assert index[s, i].tolist() == ref_index
             assert valid[s, i].tolist() == ref_valid
 
@@ -788,8 +842,7 @@ def _ref_observe(robot_pos, object_pos, object_vel, delivered, phi, cfg):
                 row += list(v[objs[a]]) if ovalid[a] else [0.0, 0.0]
             for a in range(k):
                 l = objs[a]
-                row += ([goals[l][0] - r[i][0], goals[l][1] - r[i][1]] if ovalid[a]
-                        else [0.0, 0.0])
+                row += [goals[l][0] - r[i][0], goals[l][1] - r[i][1]] if ovalid[a] else [0.0, 0.0]
             row += [float(x) for x in ovalid]
             assert len(row) == cfg.obs_dim
             rows.append(row)
@@ -803,15 +856,18 @@ def test_observe_matches_loop_reference(n, m, observe_priorities):
     cfg = TransportConfig(n_robots=n, n_objects=m, observe_priorities=observe_priorities)
     g = torch.Generator().manual_seed(7)
     b = 6
-    robot_pos, object_pos = 2 + 6 * torch.rand(b, n, 2, generator=g), 2 + 6 * torch.rand(
-        b, m, 2, generator=g)
+    robot_pos, object_pos = (
+        2 + 6 * torch.rand(b, n, 2, generator=g),
+        2 + 6 * torch.rand(b, m, 2, generator=g),
+    )
     object_vel = torch.rand(b, m, 2, generator=g) - 0.5
     phi = torch.rand(b, n, m, generator=g)
     delivered = torch.rand(b, m, generator=g) < 0.4
     delivered[0] = True
     index, valid = nearest_objects(robot_pos, object_pos, delivered, cfg.n_neighbours)
-    out = observe(robot_pos, object_pos, object_vel, goal_positions(cfg, CPU), phi, index, valid,
-                  cfg)
+    out = observe(
+        robot_pos, object_pos, object_vel, goal_positions(cfg, CPU), phi, index, valid, cfg
+    )
     ref = _ref_observe(robot_pos, object_pos, object_vel, delivered, phi, cfg)
     torch.testing.assert_close(out, ref.float(), atol=1e-5, rtol=0)
 
@@ -821,12 +877,17 @@ def test_env_observation_is_the_documented_layout(make_env, random_actions, next
     env = make_env(num_envs=4, **VARIANTS[variant])
     history, _ = _run(env, random_actions, next_step, 6, seed=0)
     for td in [env.reset()] + [h.get("next") for h in history[-1:]]:
-        ref = _ref_observe(td.get(("agents", "position")), td.get(("objects", "position")),
-                           td.get(("objects", "velocity")),
-                           td.get(("objects", "delivered")).squeeze(-1), td.get(("agents", "phi")),
-                           env.cfg)
-        torch.testing.assert_close(td.get(("agents", "observation")), ref.float(), atol=1e-5,
-                                   rtol=0)
+        ref = _ref_observe(
+            td.get(("agents", "position")),
+            td.get(("objects", "position")),
+            td.get(("objects", "velocity")),
+            td.get(("objects", "delivered")).squeeze(-1),
+            td.get(("agents", "phi")),
+            env.cfg,
+        )
+        torch.testing.assert_close(
+            td.get(("agents", "observation")), ref.float(), atol=1e-5, rtol=0
+        )
 
 
 def test_kernels_do_not_mutate_inputs():
@@ -850,9 +911,15 @@ def test_restore_continues_exactly_and_only_once(make_env, random_actions):
     snapshot = env.snapshot()
     other = make_env(num_envs=3, seed=99)
     other.restore(snapshot)
-    assert torch.equal(other.reset().get(("agents", "observation")),
-                       env._output(env._state, False).get(("agents", "observation")))
+    assert torch.equal(
+        other.reset().get(("agents", "observation")),
+        env._output(env._state, False).get(("agents", "observation")),
+    )
     # a partial reset consumes the restore too: the next full reset draws fresh scenarios
     other.restore(snapshot)
-    other.reset(env._output(env._state, False).set("_reset", torch.tensor([[True], [False], [False]])))
-    assert not torch.equal(other.reset().get(("agents", "position")), snapshot["state"]["robot_pos"])
+    other.reset(
+        env._output(env._state, False).set("_reset", torch.tensor([[True], [False], [False]]))
+    )
+    assert not torch.equal(
+        other.reset().get(("agents", "position")), snapshot["state"]["robot_pos"]
+    )

@@ -23,14 +23,18 @@ EASY = TransportConfig(n_robots=3, n_objects=2, heavy_prob=0.0, horizon=120)
 
 
 def test_summarize_tt_is_nan_iff_no_success():
-    failed = {"success": torch.tensor([False, False]),
-              "completion_time": torch.tensor([math.nan, math.nan]),
-              "parallel_time": torch.tensor([3.0, 4.0])}
+    failed = {
+        "success": torch.tensor([False, False]),
+        "completion_time": torch.tensor([math.nan, math.nan]),
+        "parallel_time": torch.tensor([3.0, 4.0]),
+    }
     metrics = summarize(failed)
     assert metrics["SR"] == 0.0 and math.isnan(metrics["TT"]) and math.isnan(metrics["t_a"])
-    mixed = {"success": torch.tensor([True, False, True, True]),
-             "completion_time": torch.tensor([10.0, math.nan, 20.0, 30.0]),
-             "parallel_time": torch.tensor([1.0, 9.0, 2.0, 3.0])}
+    mixed = {
+        "success": torch.tensor([True, False, True, True]),
+        "completion_time": torch.tensor([10.0, math.nan, 20.0, 30.0]),
+        "parallel_time": torch.tensor([1.0, 9.0, 2.0, 3.0]),
+    }
     metrics = summarize(mixed)
     assert metrics == {"SR": 0.75, "TT": 20.0, "t_a": 2.0}  # over the successful trials only
 
@@ -60,8 +64,9 @@ def test_run_trials_times_match_a_plain_rollout(run_policy):
 def test_evaluate_cell_metrics(horizon, solved):
     env_cfg = dataclasses.replace(EASY, horizon=horizon)
     method = MethodConfig(policy="one")
-    policy = make_policy("one", method, method.env_config(env_cfg),
-                         generator=torch.Generator().manual_seed(0))
+    policy = make_policy(
+        "one", method, method.env_config(env_cfg), generator=torch.Generator().manual_seed(0)
+    )
     metrics = evaluate_cell(env_cfg, method, trials=3, seed=0, policy=policy)
     assert set(metrics) == {"SR", "TT", "t_a"}
     assert 0.0 <= metrics["SR"] <= 1.0
@@ -82,8 +87,10 @@ def test_evaluate_cell_nearest_deadlock_prone_cell_counts_failures():
 def test_same_seed_gives_same_initial_states_for_every_method(compose_eval):
     cfg = to_typed(compose_eval([]), EvalConfig)
     env_cfg = TransportConfig(n_robots=3, n_objects=5, horizon=10)
-    resets = {name: TransportEnv(m.env_config(env_cfg), num_envs=4, seed=3).reset()
-              for name, m in cfg.method_defs.items()}
+    resets = {
+        name: TransportEnv(m.env_config(env_cfg), num_envs=4, seed=3).reset()
+        for name, m in cfg.method_defs.items()
+    }
     first = resets["nearest"]
     for name, td in resets.items():
         for key in (("agents", "position"), ("objects", "position"), ("objects", "mass")):
@@ -103,7 +110,8 @@ def test_evaluate_writes_the_tables(tiny_eval_cfg, tmp_path):
     assert len(table) == len(cells) * len(tiny_eval_cfg.methods)
     assert set(table["method"]) == set(tiny_eval_cfg.methods)
     assert set(zip(table["grid"], table["N"], table["M"], table["P"])) == {
-        (g, n, m, p) for g, (n, m, p) in cells}
+        (g, n, m, p) for g, (n, m, p) in cells
+    }
     assert (table["trials"] == tiny_eval_cfg.trials).all()
     assert table["SR"].between(0, 1).all()
     assert (table["TT"].isna() == (table["SR"] == 0)).all()
@@ -120,11 +128,20 @@ def test_evaluate_is_reproducible(tiny_eval_cfg):
 
 def test_cli_writes_results(tmp_path):
     run_dir = tmp_path / "run"
-    command = [sys.executable, "-m", "mtorch.eval", "trials=2", "methods=[nearest]",
-               "grid@grids.A=train_cell", "grid@grids.B=train_cell", "env.horizon=50",
-               f"hydra.run.dir={run_dir}"]
-    done = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path, timeout=300,
-                          check=False)
+    command = [
+        sys.executable,
+        "-m",
+        "mtorch.eval",
+        "trials=2",
+        "methods=[nearest]",
+        "grid@grids.A=train_cell",
+        "grid@grids.B=train_cell",
+        "env.horizon=50",
+        f"hydra.run.dir={run_dir}",
+    ]
+    done = subprocess.run(
+        command, capture_output=True, text=True, cwd=tmp_path, timeout=300, check=False
+    )
     assert done.returncode == 0, done.stderr
     table = pd.read_csv(run_dir / "results.csv")
     assert list(table.columns) == COLUMNS
@@ -132,10 +149,16 @@ def test_cli_writes_results(tmp_path):
 
 
 def test_cli_rejects_a_misspelt_key(tmp_path):
-    command = [sys.executable, "-m", "mtorch.eval", "env.heavy_prb=0.3",
-               f"hydra.run.dir={tmp_path / 'run'}"]
-    done = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path, timeout=300,
-                          check=False)
+    command = [
+        sys.executable,
+        "-m",
+        "mtorch.eval",
+        "env.heavy_prb=0.3",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
+    done = subprocess.run(
+        command, capture_output=True, text=True, cwd=tmp_path, timeout=300, check=False
+    )
     assert done.returncode != 0
     assert "heavy_prb" in done.stderr, done.stderr
     assert not (tmp_path / "run" / "results.csv").exists()
@@ -145,9 +168,18 @@ def test_cli_rejects_a_misspelt_key(tmp_path):
 def test_scripted_methods_on_the_training_cell(compose_eval, tmp_path):
     """SPEC §3/§5 claims at small scale: One, Nearest-one and Handset solve the training cell;
     One is the slowest of them."""
-    cfg = to_typed(compose_eval(["trials=20", "methods=[nearest,one,nearest_one,handset]",
-                                 "grid@grids.A=train_cell", "grid@grids.B=train_cell",
-                                 "env.horizon=600"]), EvalConfig)
+    cfg = to_typed(
+        compose_eval(
+            [
+                "trials=20",
+                "methods=[nearest,one,nearest_one,handset]",
+                "grid@grids.A=train_cell",
+                "grid@grids.B=train_cell",
+                "env.horizon=600",
+            ]
+        ),
+        EvalConfig,
+    )
     results = evaluate(cfg, tmp_path).set_index(["grid", "method"]).loc["A"]
     for name in ("one", "nearest_one", "handset"):
         assert results.loc[name, "SR"] == 1.0, results

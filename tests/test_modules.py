@@ -71,8 +71,9 @@ def test_checkpoint_round_trip_and_any_n(tmp_path):
     _save_actor(path, actor, TrainConfig(), CFG)
     loaded = load_actor(path, CFG)
     td = env.reset()
-    assert torch.equal(actor(td.clone()).get(env.action_key),
-                       loaded(td.clone()).get(env.action_key))
+    assert torch.equal(
+        actor(td.clone()).get(env.action_key), loaded(td.clone()).get(env.action_key)
+    )
     big = dataclasses.replace(CFG, n_robots=6, n_objects=10)
     big_env = TransportEnv(big, num_envs=2)
     acted = load_actor(path, big)(big_env.reset()).get(big_env.action_key)

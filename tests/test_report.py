@@ -29,8 +29,20 @@ def _rows(grid, n, m, p, cell):
     for method, runs in cell.items():
         seeds = [None] if method in ("nearest", "nearest_one") else range(len(runs))
         for seed, (sr, tt, t_a) in zip(seeds, runs, strict=True):
-            rows.append({"grid": grid, "N": n, "M": m, "P": p, "method": method, "seed": seed,
-                         "trials": 10, "SR": sr, "TT": tt, "t_a": t_a})
+            rows.append(
+                {
+                    "grid": grid,
+                    "N": n,
+                    "M": m,
+                    "P": p,
+                    "method": method,
+                    "seed": seed,
+                    "trials": 10,
+                    "SR": sr,
+                    "TT": tt,
+                    "t_a": t_a,
+                }
+            )
     return rows
 
 
@@ -39,26 +51,59 @@ def results() -> pd.DataFrame:
     """2 grids, 2 learned methods x 2 seeds, 2 scripted methods."""
     rows = []
     # (3, 4): ours and nearest_one both SR 1, nearest_one faster; nearest faster still, SR < 1
-    rows += _rows("A", 3, 4, 0.5, {"ours": [(1.0, 80.0, 30.0), (1.0, 90.0, 40.0)],
-                                   "local": [(1.0, 60.0, 20.0), (0.9, 62.0, 22.0)],
-                                   "nearest": [(0.7, 50.0, 10.0)],
-                                   "nearest_one": [(1.0, 70.0, 25.0)]})
+    rows += _rows(
+        "A",
+        3,
+        4,
+        0.5,
+        {
+            "ours": [(1.0, 80.0, 30.0), (1.0, 90.0, 40.0)],
+            "local": [(1.0, 60.0, 20.0), (0.9, 62.0, 22.0)],
+            "nearest": [(0.7, 50.0, 10.0)],
+            "nearest_one": [(1.0, 70.0, 25.0)],
+        },
+    )
     # (3, 6): only ours has SR 1 and it is the slowest; nobody else's TT may be bold
-    rows += _rows("A", 3, 6, 0.5, {"ours": [(1.0, 100.0, 30.0), (1.0, 110.0, 30.0)],
-                                   "local": [(0.5, 60.0, 20.0), (0.6, math.nan, 22.0)],
-                                   "nearest": [(0.4, 50.0, 10.0)],
-                                   "nearest_one": [(0.98, 70.0, 25.0)]})
+    rows += _rows(
+        "A",
+        3,
+        6,
+        0.5,
+        {
+            "ours": [(1.0, 100.0, 30.0), (1.0, 110.0, 30.0)],
+            "local": [(0.5, 60.0, 20.0), (0.6, math.nan, 22.0)],
+            "nearest": [(0.4, 50.0, 10.0)],
+            "nearest_one": [(0.98, 70.0, 25.0)],
+        },
+    )
     # grid B, P = 0: nobody has SR 1, so the fastest of all gets the bold TT
-    rows += _rows("B", 6, 10, 0.0, {"ours": [(0.9, 90.0, 60.0), (0.8, 95.0, 61.0)],
-                                    "local": [(0.8, 85.0, 50.0), (0.8, 86.0, 51.0)],
-                                    "nearest": [(0.2, 40.0, 5.0)],
-                                    "nearest_one": [(0.95, 75.0, 49.0)]})
-    rows += _rows("B", 6, 10, 0.5, {"ours": [(1.0, 120.0, 60.0), (1.0, 130.0, 62.0)],
-                                    "local": [(0.8, 85.0, 50.0), (0.8, 86.0, 51.0)],
-                                    "nearest": [(0.2, 40.0, 5.0)],
-                                    "nearest_one": [(1.0, 110.0, 49.0)]})
-    return pd.DataFrame(rows, columns=["grid", "N", "M", "P", "method", "seed", "trials", "SR",
-                                       "TT", "t_a"]).astype({"seed": "Int64"})
+    rows += _rows(
+        "B",
+        6,
+        10,
+        0.0,
+        {
+            "ours": [(0.9, 90.0, 60.0), (0.8, 95.0, 61.0)],
+            "local": [(0.8, 85.0, 50.0), (0.8, 86.0, 51.0)],
+            "nearest": [(0.2, 40.0, 5.0)],
+            "nearest_one": [(0.95, 75.0, 49.0)],
+        },
+    )
+    rows += _rows(
+        "B",
+        6,
+        10,
+        0.5,
+        {
+            "ours": [(1.0, 120.0, 60.0), (1.0, 130.0, 62.0)],
+            "local": [(0.8, 85.0, 50.0), (0.8, 86.0, 51.0)],
+            "nearest": [(0.2, 40.0, 5.0)],
+            "nearest_one": [(1.0, 110.0, 49.0)],
+        },
+    )
+    return pd.DataFrame(
+        rows, columns=["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
+    ).astype({"seed": "Int64"})
 
 
 @pytest.fixture(scope="module")
@@ -102,8 +147,7 @@ def test_study_tables_layout_and_bold(agg):
     assert set(tables) == {"grid_a", "grid_b", "t_a"}
     a, b = tables["grid_a"], tables["grid_b"]
     assert list(a.index) == [(3, 4), (3, 6)] and list(b.index) == [0.0, 0.5]
-    assert list(a.columns.get_level_values(0)[::2]) == ["ours", "local", "nearest",
-                                                         "nearest_one"]
+    assert list(a.columns.get_level_values(0)[::2]) == ["ours", "local", "nearest", "nearest_one"]
     assert a.loc[(3, 4), ("local", "SR")] == pytest.approx(0.95)
     assert a.attrs["ci"].loc[(3, 4), ("local", "SR")] == pytest.approx(CI_OF_1_AND_09)
 
@@ -177,8 +221,14 @@ def test_written_tables(agg, tmp_path):
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex is not installed")
 def test_tables_tex_compiles(agg, tmp_path):
     report.write_tables(report.study_tables(agg), tmp_path)
-    run = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "tables.tex"],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=120, check=False)
+    run = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "tables.tex"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert run.returncode == 0, run.stdout[-2000:]
     assert (tmp_path / "tables.pdf").stat().st_size > 1000
 
@@ -207,8 +257,15 @@ def _curves() -> pd.DataFrame:
         for seed in range(2):
             for frames in range(0, 10_000 + 2_000 * seed, 700 + 300 * seed + 100 * k):
                 for metric in ("train/R1", "train/R2", "eval/SR"):
-                    rows.append({"method": method, "seed": seed, "metric": metric,
-                                 "frames": frames, "value": math.log1p(frames) + seed})
+                    rows.append(
+                        {
+                            "method": method,
+                            "seed": seed,
+                            "metric": metric,
+                            "frames": frames,
+                            "value": math.log1p(frames) + seed,
+                        }
+                    )
     return pd.DataFrame(rows)
 
 
@@ -221,7 +278,11 @@ def test_record_episode_shapes(name, request):
     assert episode["robot_pos"].shape == (steps + 1, n, 2)
     assert episode["object_pos"].shape == (steps + 1, m, 2)
     assert episode["goals"].shape == (m, 2) and episode["mass"].shape == (m,)
-    assert episode["delivered"].shape == (steps + 1, m) and episode["phi"].shape == (steps + 1, n, m)
+    assert episode["delivered"].shape == (steps + 1, m) and episode["phi"].shape == (
+        steps + 1,
+        n,
+        m,
+    )
     for key in ("selection", "sends", "listens"):
         assert episode[key].shape == (steps + 1, n)
     assert episode["sends"].dtype == bool and episode["dt"] == EPISODE_CFG.period
@@ -241,12 +302,21 @@ def _assert_figures(paths, names):
 
 def test_write_report_writes_tables_and_figures(results, handset_episode, tmp_path):
     written = report.write_report(results, tmp_path, curves=_curves(), episode=handset_episode)
-    for name in ("results.csv", "aggregate.csv", "aggregate.md", "grid_a.tex", "grid_b.md",
-                 "t_a.csv", "tables.tex"):
+    for name in (
+        "results.csv",
+        "aggregate.csv",
+        "aggregate.md",
+        "grid_a.tex",
+        "grid_b.md",
+        "t_a.csv",
+        "tables.tex",
+    ):
         assert written[name].is_file(), name
     assert pd.read_csv(written["results.csv"]).shape == results.shape
-    _assert_figures(list(written.values()), ["sr_tt_vs_m", "sr_tt_vs_p", "training_curves",
-                                             "trajectories", "priorities"])
+    _assert_figures(
+        list(written.values()),
+        ["sr_tt_vs_m", "sr_tt_vs_p", "training_curves", "trajectories", "priorities"],
+    )
     assert not list(tmp_path.rglob("*.tmp"))  # atomic writes leave no temporary behind
 
 

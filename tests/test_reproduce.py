@@ -9,19 +9,42 @@ import sys
 from mtorch.reproduce import ReproduceConfig, reproduce
 
 TINY_TRAIN = [
-    "env.n_robots=2", "env.n_objects=3", "env.horizon=12",
-    "algo.num_envs=4", "algo.collect_steps=4", "algo.total_frames=32", "algo.buffer_size=256",
-    "algo.batch_size=16", "algo.warm_start_frames=16", "algo.critic_warmup_frames=16",
-    "algo.depth=2", "algo.num_cells=16", "eval_trials=2", "eval_horizon=20", "eval_every=16",
+    "env.n_robots=2",
+    "env.n_objects=3",
+    "env.horizon=12",
+    "algo.num_envs=4",
+    "algo.collect_steps=4",
+    "algo.total_frames=32",
+    "algo.buffer_size=256",
+    "algo.batch_size=16",
+    "algo.warm_start_frames=16",
+    "algo.critic_warmup_frames=16",
+    "algo.depth=2",
+    "algo.num_cells=16",
+    "eval_trials=2",
+    "eval_horizon=20",
+    "eval_every=16",
 ]
-TINY_EVAL = ["trials=4", "jobs=1", "env.horizon=40", "grids.A.n_robots=[2]",
-             "grids.A.n_objects=[2,3]", "grids.B.n_robots=[2]", "grids.B.n_objects=[3]",
-             "grids.B.heavy_prob=[0.0,1.0]"]
+TINY_EVAL = [
+    "trials=4",
+    "jobs=1",
+    "env.horizon=40",
+    "grids.A.n_robots=[2]",
+    "grids.A.n_objects=[2,3]",
+    "grids.B.n_robots=[2]",
+    "grids.B.n_objects=[3]",
+    "grids.B.heavy_prob=[0.0,1.0]",
+]
 
 
 def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
-    cfg = ReproduceConfig(methods=["ours", "local"], seeds=[0, 1], train_overrides=TINY_TRAIN,
-                          eval_methods=["ours", "local", "nearest_one"], eval_overrides=TINY_EVAL)
+    cfg = ReproduceConfig(
+        methods=["ours", "local"],
+        seeds=[0, 1],
+        train_overrides=TINY_TRAIN,
+        eval_methods=["ours", "local", "nearest_one"],
+        eval_overrides=TINY_EVAL,
+    )
     # one run is broken on purpose: a corrupt checkpoint that its resume cannot read
     broken = tmp_path / "train" / "local" / "seed1" / "checkpoints"
     broken.mkdir(parents=True)
@@ -55,6 +78,11 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
 
 
 def test_cli_rejects_a_bad_method():
-    result = subprocess.run([sys.executable, "-m", "mtorch.reproduce", "methods=[nearest]"],
-                            capture_output=True, text=True, timeout=120, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "mtorch.reproduce", "methods=[nearest]"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert result.returncode != 0 and "only learned methods train" in result.stderr

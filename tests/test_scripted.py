@@ -25,8 +25,12 @@ def _deadlock(make_env, set_state):
     """N = 3, two 3 kg objects: robots 0 and 1 are nearest to object 0, robot 2 to object 1, so
     Nearest's groups (2 and 1 robots) can never lift either. Goals are (9, 5) and (1, 5)."""
     env = make_env(n_robots=3, n_objects=2, action_mode="select", horizon=100)
-    td = set_state(env, robot_pos=[[6.5, 5.5], [6.5, 4.5], [3.5, 5.0]],
-                   object_pos=[[7.0, 5.0], [3.0, 5.0]], mass=[3.0, 3.0])
+    td = set_state(
+        env,
+        robot_pos=[[6.5, 5.5], [6.5, 4.5], [3.5, 5.0]],
+        object_pos=[[7.0, 5.0], [3.0, 5.0]],
+        mass=[3.0, 3.0],
+    )
     return env, td
 
 
@@ -47,16 +51,20 @@ def test_nearest_deadlocks_where_nearest_one_finishes(make_env, set_state, run_p
     switched = (actions[:, :2] == 1).all(-1).nonzero()
     assert len(switched) > 5, actions.T
     first = switched[0].item()
-    assert (actions[first:first + 5, :2] == 1).all()
+    assert (actions[first : first + 5, :2] == 1).all()
 
 
 def test_nearest_picks_the_nearest_undelivered_object(make_env, set_state):
     env = make_env(n_robots=2, n_objects=3, action_mode="select")
     # object 0 is the nearest to both robots but delivered; object 1 is next for robot 0,
     # object 2 for robot 1
-    td = set_state(env, robot_pos=[[5.0, 5.0], [6.0, 6.0]],
-                   object_pos=[[5.5, 5.5], [4.0, 5.0], [7.0, 7.0]], mass=[1.0, 1.0, 1.0],
-                   delivered=[True, False, False])
+    td = set_state(
+        env,
+        robot_pos=[[5.0, 5.0], [6.0, 6.0]],
+        object_pos=[[5.5, 5.5], [4.0, 5.0], [7.0, 7.0]],
+        mass=[1.0, 1.0, 1.0],
+        delivered=[True, False, False],
+    )
     assert NearestPolicy()(td).get(ACTION)[0, :, 0].tolist() == [1, 2]
 
 
@@ -70,14 +78,19 @@ def test_nearest_matches_a_loop_on_random_states(make_env):
     robots, objects = td.get(("agents", "position")), td.get(("objects", "position"))
     for s in range(16):
         for i in range(3):
-            distances = [math.dist(robots[s, i].tolist(), objects[s, l].tolist())
-                         if not delivered[s, l] else math.inf for l in range(5)]
+            distances = [
+                math.dist(robots[s, i].tolist(), objects[s, l].tolist())
+                if not delivered[s, l]
+                else math.inf
+                for l in range(5)
+            ]
             assert action[s, i, 0].item() == distances.index(min(distances))
 
 
 def test_one_puts_every_robot_on_one_undelivered_object(make_env, run_policy):
-    env = make_env(num_envs=4, n_robots=3, n_objects=3, heavy_prob=0.0, action_mode="select",
-                   horizon=150)
+    env = make_env(
+        num_envs=4, n_robots=3, n_objects=3, heavy_prob=0.0, action_mode="select", horizon=150
+    )
     policy = OnePolicy(generator=torch.Generator().manual_seed(0))
     history = run_policy(env, policy, env.reset(), env.cfg.horizon)
     switches = torch.zeros(4, dtype=torch.int64)
@@ -126,7 +139,7 @@ def test_handset_action_follows_spec(make_env, run_policy):
         reference = action[..., :k]
         assert torch.equal(reference[moving], (ladder * valid)[moving])
         # otherwise: c equals its own observed priorities of its K objects (no pull)
-        own = td.get(("agents", "observation"))[..., 2:2 + k]
+        own = td.get(("agents", "observation"))[..., 2 : 2 + k]
         idle = (~moving).unsqueeze(-1) & valid  # [B, N, K]
         assert torch.equal(reference[idle], own[idle])
         moving_seen |= bool(moving.any())
@@ -136,8 +149,12 @@ def test_handset_action_follows_spec(make_env, run_policy):
 
 def test_handset_finishes_the_nearest_deadlock(make_env, set_state, run_policy):
     env = make_env(n_robots=3, n_objects=2, horizon=150)
-    td = set_state(env, robot_pos=[[6.5, 5.5], [6.5, 4.5], [3.5, 5.0]],
-                   object_pos=[[7.0, 5.0], [3.0, 5.0]], mass=[3.0, 3.0])
+    td = set_state(
+        env,
+        robot_pos=[[6.5, 5.5], [6.5, 4.5], [3.5, 5.0]],
+        object_pos=[[7.0, 5.0], [3.0, 5.0]],
+        mass=[3.0, 3.0],
+    )
     history = run_policy(env, HandsetPolicy(env.cfg.n_neighbours), td, env.cfg.horizon)
     assert history[-1].get(("next", "terminated")).all()
     # communication happened: some robot listened while others sent

@@ -19,12 +19,24 @@ from mtorch.train import train
 register_configs()
 
 TINY_TRAIN = [
-    "env.n_robots=2", "env.n_objects=3", "env.horizon=12",
-    "algo.num_envs=4", "algo.collect_steps=4", "algo.total_frames=64",
-    "algo.init_random_frames=16", "algo.batch_size=16", "algo.buffer_size=256",
-    "algo.updates_per_batch=2", "algo.depth=2", "algo.num_cells=16",
-    "eval_trials=2", "eval_horizon=30", "eval_every=32", "checkpoint_every=32",
-    "progress=false", "threads=1",
+    "env.n_robots=2",
+    "env.n_objects=3",
+    "env.horizon=12",
+    "algo.num_envs=4",
+    "algo.collect_steps=4",
+    "algo.total_frames=64",
+    "algo.init_random_frames=16",
+    "algo.batch_size=16",
+    "algo.buffer_size=256",
+    "algo.updates_per_batch=2",
+    "algo.depth=2",
+    "algo.num_cells=16",
+    "eval_trials=2",
+    "eval_horizon=30",
+    "eval_every=32",
+    "checkpoint_every=32",
+    "progress=false",
+    "threads=1",
 ]
 """Four collected batches of 16 frames, a tiny net, a 30-step evaluation."""
 
@@ -36,9 +48,15 @@ def compose_train(overrides: list[str]) -> TrainConfig:
 
 def run_cli(args: list[str], cwd) -> subprocess.CompletedProcess:
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
-    result = subprocess.run([sys.executable, "-m", "mtorch.train", *args, *TINY_TRAIN],
-                            cwd=cwd, capture_output=True, text=True, env=env, timeout=300,
-                            check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "mtorch.train", *args, *TINY_TRAIN],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=False,
+    )
     assert result.returncode == 0, result.stderr[-4000:]
     return result
 
@@ -98,9 +116,14 @@ def test_bad_algo_key_fails(override):
         compose_train([override])
 
 
-@pytest.mark.parametrize("override,match", [("algo.gamma=1.5", "algo.gamma=1.5"),
-                                            ("algo.batch_size=0", "algo.batch_size=0"),
-                                            ("method=nearest", "only learned methods train")])
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("algo.gamma=1.5", "algo.gamma=1.5"),
+        ("algo.batch_size=0", "algo.batch_size=0"),
+        ("method=nearest", "only learned methods train"),
+    ],
+)
 def test_bad_algo_value_fails(override, match):
     with pytest.raises(ValueError, match=match):
         compose_train([override])
@@ -109,9 +132,17 @@ def test_bad_algo_value_fails(override, match):
 def test_eval_reads_learned_checkpoints_from_run_dirs(tmp_path, compose_eval):
     cfg = compose_train(["seed=0"])
     train(cfg, tmp_path / "train" / "ours" / "seed0")
-    overrides = ["trials=3", "methods=[ours,nearest_one]", "train_seeds=[0]",
-                 f"checkpoint_dir={tmp_path}/train", "grid@grids.A=train_cell", "~grids.B",
-                 "grids.A.n_robots=[2,4]", "grids.A.n_objects=[3]", "env.horizon=30"]
+    overrides = [
+        "trials=3",
+        "methods=[ours,nearest_one]",
+        "train_seeds=[0]",
+        f"checkpoint_dir={tmp_path}/train",
+        "grid@grids.A=train_cell",
+        "~grids.B",
+        "grids.A.n_robots=[2,4]",
+        "grids.A.n_objects=[3]",
+        "env.horizon=30",
+    ]
     results = evaluate(to_typed(compose_eval(overrides), EvalConfig), tmp_path / "eval")
     learned = results[results.method == "ours"]
     assert list(learned.N) == [2, 4] and set(learned.seed) == {0}  # one actor runs any N
@@ -119,19 +150,32 @@ def test_eval_reads_learned_checkpoints_from_run_dirs(tmp_path, compose_eval):
 
 
 def test_eval_without_checkpoint_names_the_path(tmp_path, compose_eval):
-    overrides = ["trials=2", "methods=[ours]", f"checkpoint_dir={tmp_path}/none",
-                 "grid@grids.A=train_cell", "~grids.B", "env.horizon=10"]
+    overrides = [
+        "trials=2",
+        "methods=[ours]",
+        f"checkpoint_dir={tmp_path}/none",
+        "grid@grids.A=train_cell",
+        "~grids.B",
+        "env.horizon=10",
+    ]
     with pytest.raises(FileNotFoundError, match="none/ours/seed0.pt"):
         evaluate(to_typed(compose_eval(overrides), EvalConfig))
 
 
 def test_warm_start_and_cloning_term_run(tmp_path):
-    cfg = compose_train(["algo.warm_start=handset", "algo.warm_start_frames=32",
-                         "algo.bc_weight=1.0", "algo.bc_anneal_frames=64"])
+    cfg = compose_train(
+        [
+            "algo.warm_start=handset",
+            "algo.warm_start_frames=32",
+            "algo.bc_weight=1.0",
+            "algo.bc_anneal_frames=64",
+        ]
+    )
     metrics = train(cfg, tmp_path)
     assert math.isfinite(metrics["warm_start/mse"]) and math.isfinite(metrics["train/loss_bc"])
-    nocom = dataclasses.replace(cfg, method=dataclasses.replace(
-        cfg.method, global_comm=False, observe_priorities=False))
+    nocom = dataclasses.replace(
+        cfg, method=dataclasses.replace(cfg.method, global_comm=False, observe_priorities=False)
+    )
     assert math.isfinite(train(nocom, tmp_path / "nocom")["warm_start/mse"])
 
 
@@ -139,7 +183,15 @@ def test_warm_start_and_cloning_term_run(tmp_path):
 def test_sweep_through_a_launcher(tmp_path, launcher):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
-    run_cli(["-m", "seed=0,1", f"hydra/launcher={launcher}", "hydra.sweeper.max_batch_size=2",
-             f"hydra.sweep.dir={tmp_path}/sweep"], tmp_path)
+    run_cli(
+        [
+            "-m",
+            "seed=0,1",
+            f"hydra/launcher={launcher}",
+            "hydra.sweeper.max_batch_size=2",
+            f"hydra.sweep.dir={tmp_path}/sweep",
+        ],
+        tmp_path,
+    )
     for seed in (0, 1):
         assert (tmp_path / "sweep" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()

@@ -109,16 +109,28 @@ class TransportConfig:
         _require(0.0 <= self.heavy_prob <= 1.0, "heavy_prob", self.heavy_prob, "must be in [0, 1]")
         for name in ("contact_radius", "k_phi", "motion_weight"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
-        _require(self.arena_low < self.arena_high, "arena_high", self.arena_high,
-                 f"must exceed arena_low={self.arena_low}")
+        _require(
+            self.arena_low < self.arena_high,
+            "arena_high",
+            self.arena_high,
+            f"must exceed arena_low={self.arena_low}",
+        )
         _require(len(self.goal_center) == 2, "goal_center", self.goal_center, "must be [x, y]")
-        _require(self.action_mode in ACTION_MODES, "action_mode", self.action_mode,
-                 f"must be one of {ACTION_MODES}")
+        _require(
+            self.action_mode in ACTION_MODES,
+            "action_mode",
+            self.action_mode,
+            f"must be one of {ACTION_MODES}",
+        )
         # Explicit Euler on the priority ODE stays a convex combination (so inside [0, 1] and
         # free of oscillation) only while the largest rate times the sub-step is at most 1.
         rate = self.k_phi * (1 + self.n_robots) * self.dt
-        _require(rate <= 1.0, "substeps", self.substeps,
-                 f"is too few: k_phi*(1+n_robots)*period/substeps = {rate:.3f} > 1")
+        _require(
+            rate <= 1.0,
+            "substeps",
+            self.substeps,
+            f"is too few: k_phi*(1+n_robots)*period/substeps = {rate:.3f} > 1",
+        )
 
     @property
     def dt(self) -> float:
@@ -266,7 +278,9 @@ def physics_period(
         crew = no_crew.scatter_add(1, selection, contact.to(no_crew.dtype))  # [B, M]
         moving = (crew >= needed) & ~delivered
         # Never overshoot: the last sub-step covers exactly the distance that is left.
-        scale = goal_distance.clamp(max=object_step).mul_(moving).div_(goal_distance.clamp_min(1e-9))
+        scale = (
+            goal_distance.clamp(max=object_step).mul_(moving).div_(goal_distance.clamp_min(1e-9))
+        )
         move_x, move_y = to_x * scale, to_y * scale
         ox, oy = ox + move_x, oy + move_y
         carried = contact & moving.gather(1, selection)  # [B, N]
@@ -328,10 +342,17 @@ def observation_layout(cfg: TransportConfig) -> dict[str, slice]:
     """Where each feature of o_i sits along its last axis (see :func:`observe`)."""
     k = cfg.n_neighbours
     phi = cfg.observe_priorities
-    sizes = [("own_position", 2), ("own_priority", k if phi else 0), ("robot_position", 2 * k),
-             ("robot_priority", k * k if phi else 0), ("robot_valid", k),
-             ("object_position", 2 * k), ("object_velocity", 2 * k), ("goal_position", 2 * k),
-             ("object_valid", k)]
+    sizes = [
+        ("own_position", 2),
+        ("own_priority", k if phi else 0),
+        ("robot_position", 2 * k),
+        ("robot_priority", k * k if phi else 0),
+        ("robot_valid", k),
+        ("object_position", 2 * k),
+        ("object_velocity", 2 * k),
+        ("goal_position", 2 * k),
+        ("object_valid", k),
+    ]
     layout, start = {}, 0
     for name, size in sizes:
         layout[name] = slice(start, start + size)
@@ -518,15 +539,19 @@ class TransportEnv(EnvBase):
         action = tensordict.get(self.action_key)
         if cfg.action_mode == "priority":
             if torch.isnan(action).any():
-                raise ValueError(f"{self.action_key} contains NaN: {action[action.isnan()].numel()} "
-                                 "entries of the action are NaN")
+                raise ValueError(
+                    f"{self.action_key} contains NaN: {action[action.isnan()].numel()} "
+                    "entries of the action are NaN"
+                )
             phi, selection, sends, listens = self._decide(s, action.clamp(0.0, 1.0))
         else:
             selection = action.squeeze(-1)
             bad = (selection < 0) | (selection >= cfg.n_objects)
             if bad.any():
-                raise ValueError(f"{self.action_key} holds object indices outside "
-                                 f"[0, {cfg.n_objects - 1}]: {selection[bad].unique().tolist()}")
+                raise ValueError(
+                    f"{self.action_key} holds object indices outside "
+                    f"[0, {cfg.n_objects - 1}]: {selection[bad].unique().tolist()}"
+                )
             phi, sends, listens = s["phi"], torch.zeros_like(s["sends"]), s["listens"] & False
         robot_pos, object_pos, delivered = physics_period(
             s["robot_pos"], s["object_pos"], s["mass"], s["delivered"], selection, self.goals, cfg
@@ -585,8 +610,16 @@ class TransportEnv(EnvBase):
         cfg, b = self.cfg, self.num_envs
         all_delivered = s["delivered"].all(-1, keepdim=True)  # [B, 1]
         truncated = (s["steps"] >= cfg.horizon).unsqueeze(-1) & ~all_delivered
-        observation = observe(s["robot_pos"], s["object_pos"], s["object_vel"], self.goals,
-                              s["phi"], s["object_index"], s["object_valid"], cfg)
+        observation = observe(
+            s["robot_pos"],
+            s["object_pos"],
+            s["object_vel"],
+            self.goals,
+            s["phi"],
+            s["object_index"],
+            s["object_valid"],
+            cfg,
+        )
         agents = TensorDict(
             observation=observation,
             position=s["robot_pos"],
@@ -611,9 +644,13 @@ class TransportEnv(EnvBase):
                 batch_size=[b, cfg.n_objects],
                 device=self.device,
             ),
-            info=TensorDict(r1=s["r1"].unsqueeze(-1), r2=s["r2"].unsqueeze(-1),
-                            n_moving=s["n_moving"].unsqueeze(-1), batch_size=[b],
-                            device=self.device),
+            info=TensorDict(
+                r1=s["r1"].unsqueeze(-1),
+                r2=s["r2"].unsqueeze(-1),
+                n_moving=s["n_moving"].unsqueeze(-1),
+                batch_size=[b],
+                device=self.device,
+            ),
             done=all_delivered | truncated,
             terminated=all_delivered,
             truncated=truncated,

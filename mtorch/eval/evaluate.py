@@ -57,8 +57,14 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
 
 def _next_step(env: TransportEnv, td: TensorDictBase) -> TensorDictBase:
     # keep_other carries the policies' memory keys (e.g. Nearest-one's lock) to the next step
-    return step_mdp(td, keep_other=True, exclude_action=True, action_keys=env.action_keys,
-                    reward_keys=env.reward_keys, done_keys=env.done_keys)
+    return step_mdp(
+        td,
+        keep_other=True,
+        exclude_action=True,
+        action_keys=env.action_keys,
+        reward_keys=env.reward_keys,
+        done_keys=env.done_keys,
+    )
 
 
 def summarize(trials: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -90,23 +96,30 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
     """Every method of ``cfg.methods`` in every cell of every grid; one row per cell x method x
     training seed (scripted methods have no seed), computed by ``cfg.jobs`` processes. Writes the
     tables into ``output_dir``."""
-    jobs = [(grid, cell, name, seed)
-            for grid, spec in cfg.grids.items() for cell in spec.cells() for name in cfg.methods
-            for seed in (cfg.train_seeds if cfg.method_defs[name].policy == "learned" else [None])]
+    jobs = [
+        (grid, cell, name, seed)
+        for grid, spec in cfg.grids.items()
+        for cell in spec.cells()
+        for name in cfg.methods
+        for seed in (cfg.train_seeds if cfg.method_defs[name].policy == "learned" else [None])
+    ]
     for name in cfg.methods:  # a missing checkpoint fails before any work
         if cfg.method_defs[name].policy == "learned":
             for seed in cfg.train_seeds:
                 path = checkpoint_path(cfg.checkpoint_dir, name, seed)
                 if not path.is_file():
-                    raise FileNotFoundError(f"no actor checkpoint at {path} for method {name!r}; "
-                                            "train it with mtorch-train, or point "
-                                            "checkpoint_dir=... at a run's checkpoints")
+                    raise FileNotFoundError(
+                        f"no actor checkpoint at {path} for method {name!r}; "
+                        "train it with mtorch-train, or point "
+                        "checkpoint_dir=... at a run's checkpoints"
+                    )
     run = functools.partial(_evaluate_job, cfg)
     progress = functools.partial(tqdm, total=len(jobs), desc="eval", unit="cell", leave=False)
     if cfg.jobs > 1 and len(jobs) > 1:
         context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
-        with ProcessPoolExecutor(cfg.jobs, mp_context=context, initializer=torch.set_num_threads,
-                                 initargs=(cfg.threads,)) as pool:
+        with ProcessPoolExecutor(
+            cfg.jobs, mp_context=context, initializer=torch.set_num_threads, initargs=(cfg.threads,)
+        ) as pool:
             rows = list(progress(pool.map(run, jobs)))
     else:
         torch.set_num_threads(cfg.threads)
@@ -125,9 +138,23 @@ def _evaluate_job(cfg: EvalConfig, job: tuple) -> dict:
     method = cfg.method_defs[name]
     env_cfg = dataclasses.replace(cfg.env, n_robots=n, n_objects=m, heavy_prob=p)
     generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
-    policy = make_policy(name, method, method.env_config(env_cfg), generator=generator,
-                         checkpoint_dir=cfg.checkpoint_dir, train_seed=train_seed,
-                         device=cfg.device)
+    policy = make_policy(
+        name,
+        method,
+        method.env_config(env_cfg),
+        generator=generator,
+        checkpoint_dir=cfg.checkpoint_dir,
+        train_seed=train_seed,
+        device=cfg.device,
+    )
     metrics = evaluate_cell(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
-    return {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": train_seed,
-            "trials": cfg.trials, **metrics}
+    return {
+        "grid": grid,
+        "N": n,
+        "M": m,
+        "P": p,
+        "method": name,
+        "seed": train_seed,
+        "trials": cfg.trials,
+        **metrics,
+    }

@@ -29,9 +29,13 @@ DPI = 150
 
 def save(fig: Figure, out_dir: Path, name: str) -> list[Path]:
     """Write ``fig`` as ``<out_dir>/<name>.png`` and ``.pdf``, each atomically."""
-    return [atomic_write(Path(out_dir) / f"{name}.{ext}",
-                         lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=DPI))
-            for ext in FORMATS]
+    return [
+        atomic_write(
+            Path(out_dir) / f"{name}.{ext}",
+            lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=DPI),
+        )
+        for ext in FORMATS
+    ]
 
 
 def _colours(n: int) -> list:
@@ -48,8 +52,9 @@ TRAIN_PANELS = {
 }
 
 
-def training_curves(curves: pd.DataFrame, out_dir: Path, points: int = 200,
-                    smooth: int = 5) -> list[Path]:
+def training_curves(
+    curves: pd.DataFrame, out_dir: Path, points: int = 200, smooth: int = 5
+) -> list[Path]:
     """R1 and R2 against frames, one line per method: the mean over seeds, with a band from the
     lowest to the highest seed. ``curves`` is tidy (method, seed, metric, frames, value; see
     :func:`~mtorch.eval.training.read_curves`). Each seed's curve is smoothed with a rolling mean
@@ -64,14 +69,28 @@ def training_curves(curves: pd.DataFrame, out_dir: Path, points: int = 200,
             if runs.empty:
                 continue
             frames, per_seed = aligned_seeds(runs, points, smooth)  # [F], [S, F]
-            ax.plot(frames, np.nanmean(per_seed, 0), color=colour,
-                    label=f"{method} ({len(per_seed)} seeds)")
-            ax.fill_between(frames, np.nanmin(per_seed, 0), np.nanmax(per_seed, 0),
-                            color=colour, alpha=0.2, linewidth=0)
+            ax.plot(
+                frames,
+                np.nanmean(per_seed, 0),
+                color=colour,
+                label=f"{method} ({len(per_seed)} seeds)",
+            )
+            ax.fill_between(
+                frames,
+                np.nanmin(per_seed, 0),
+                np.nanmax(per_seed, 0),
+                color=colour,
+                alpha=0.2,
+                linewidth=0,
+            )
         ax.set(xlabel="frames (environment steps)", ylabel=label, title=metric)
         ax.grid(alpha=0.3)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center",
-               ncols=min(len(methods), 4), title="mean over seeds; band: min–max over seeds")
+    fig.legend(
+        *axes[0].get_legend_handles_labels(),
+        loc="outside lower center",
+        ncols=min(len(methods), 4),
+        title="mean over seeds; band: min–max over seeds",
+    )
     return save(fig, out_dir, "training_curves")
 
 
@@ -84,8 +103,9 @@ def aligned_seeds(runs: pd.DataFrame, points: int, smooth: int) -> tuple[np.ndar
     for _, run in runs.groupby("seed"):
         run = run.sort_values("frames").drop_duplicates("frames", keep="last")
         value = run["value"].rolling(smooth, min_periods=1).mean().to_numpy(dtype=float)
-        rows.append(np.interp(grid, run["frames"].to_numpy(dtype=float), value,
-                              left=np.nan, right=np.nan))
+        rows.append(
+            np.interp(grid, run["frames"].to_numpy(dtype=float), value, left=np.nan, right=np.nan)
+        )
     return grid, np.stack(rows)
 
 
@@ -118,8 +138,9 @@ def _aggregated(frame: pd.DataFrame) -> pd.DataFrame:
 X_LABELS = {"M": "M (objects)", "P": "P (probability an object is heavy)"}
 
 
-def _sr_tt_vs(agg: pd.DataFrame, grid: str, x: str, by: str, out_dir: Path,
-              name: str) -> list[Path]:
+def _sr_tt_vs(
+    agg: pd.DataFrame, grid: str, x: str, by: str, out_dir: Path, name: str
+) -> list[Path]:
     rows = agg[agg["grid"] == grid]
     panels = list(dict.fromkeys(rows[by]))
     methods = list(dict.fromkeys(rows["method"]))
@@ -133,19 +154,29 @@ def _sr_tt_vs(agg: pd.DataFrame, grid: str, x: str, by: str, out_dir: Path,
         for k, (method, colour) in enumerate(zip(methods, _colours(len(methods)), strict=True)):
             line = rows[(rows[by] == panel) & (rows["method"] == method)].sort_values(x)
             for ax, metric in zip(axes[:, col], ("SR", "TT"), strict=True):
-                ax.errorbar(line[x] + dodge[k], line[metric],
-                            yerr=line[f"{metric}_ci"].fillna(0.0), color=colour, marker="o",
-                            markersize=4, capsize=3, label=method)
+                ax.errorbar(
+                    line[x] + dodge[k],
+                    line[metric],
+                    yerr=line[f"{metric}_ci"].fillna(0.0),
+                    color=colour,
+                    marker="o",
+                    markersize=4,
+                    capsize=3,
+                    label=method,
+                )
         title = f"{by} = {panel}" if by != "cell" else panel
-        axes[0, col].set(title=f"grid {grid}, {title}", ylabel="SR (fraction of trials)",
-                         ylim=(-0.05, 1.05))
-        axes[1, col].set(xlabel=X_LABELS[x], ylabel="TT (s, successful trials)",
-                         xticks=values)
+        axes[0, col].set(
+            title=f"grid {grid}, {title}", ylabel="SR (fraction of trials)", ylim=(-0.05, 1.05)
+        )
+        axes[1, col].set(xlabel=X_LABELS[x], ylabel="TT (s, successful trials)", xticks=values)
         for ax in axes[:, col]:
             ax.grid(alpha=0.3)
-    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center",
-               ncols=min(len(methods), 4),
-               title="mean over training seeds ± 95% CI (learned methods)")
+    fig.legend(
+        *axes[0, 0].get_legend_handles_labels(),
+        loc="outside lower center",
+        ncols=min(len(methods), 4),
+        title="mean over training seeds ± 95% CI (learned methods)",
+    )
     return save(fig, out_dir, name)
 
 
@@ -155,8 +186,9 @@ def _sr_tt_vs(agg: pd.DataFrame, grid: str, x: str, by: str, out_dir: Path,
 
 
 @torch.no_grad()
-def record_episode(env_cfg: TransportConfig, policy: TensorDictModuleBase, seed: int,
-                   steps: int) -> dict[str, np.ndarray]:
+def record_episode(
+    env_cfg: TransportConfig, policy: TensorDictModuleBase, seed: int, steps: int
+) -> dict[str, np.ndarray]:
     """Roll ``policy`` on one scenario (``num_envs=1``, seeded ``seed``) of ``env_cfg`` (the
     method's env config, e.g. ``MethodConfig.env_config(...)``) for at most ``steps`` steps,
     stopping when it is done. Returns, with T the steps taken (index 0 is the reset state, index t
@@ -174,8 +206,14 @@ def record_episode(env_cfg: TransportConfig, policy: TensorDictModuleBase, seed:
         if td.get(("next", "done")).all():
             break
         # keep_other carries a scripted policy's memory (e.g. Nearest-one's lock) to the next step
-        td = step_mdp(td, keep_other=True, exclude_action=True, action_keys=env.action_keys,
-                      reward_keys=env.reward_keys, done_keys=env.done_keys)
+        td = step_mdp(
+            td,
+            keep_other=True,
+            exclude_action=True,
+            action_keys=env.action_keys,
+            reward_keys=env.reward_keys,
+            done_keys=env.done_keys,
+        )
     episode = {key: np.stack([f[key] for f in frames]) for key in frames[0]}
     episode["goals"] = env.goals.cpu().numpy()
     episode["mass"] = td.get(("objects", "mass"))[0, :, 0].cpu().numpy()
@@ -187,10 +225,15 @@ def record_episode(env_cfg: TransportConfig, policy: TensorDictModuleBase, seed:
 
 def _frame(td) -> dict[str, np.ndarray]:
     """The recorded quantities of scenario 0 of ``td``."""
-    keys = {"robot_pos": ("agents", "position"), "object_pos": ("objects", "position"),
-            "delivered": ("objects", "delivered"), "phi": ("agents", "phi"),
-            "selection": ("agents", "selection"), "sends": ("agents", "sends"),
-            "listens": ("agents", "listens")}
+    keys = {
+        "robot_pos": ("agents", "position"),
+        "object_pos": ("objects", "position"),
+        "delivered": ("objects", "delivered"),
+        "phi": ("agents", "phi"),
+        "selection": ("agents", "selection"),
+        "sends": ("agents", "sends"),
+        "listens": ("agents", "listens"),
+    }
     frame = {name: td.get(key)[0].cpu().numpy() for name, key in keys.items()}
     for name in ("delivered", "selection", "sends", "listens"):
         frame[name] = frame[name][..., 0]  # drop the trailing feature axis of 1
@@ -208,11 +251,16 @@ def trajectories(episode: dict, out_dir: Path, name: str = "trajectories") -> li
     _objects(ax, episode)
     _robots(ax, episode)
     steps, delivered = len(episode["robot_pos"]) - 1, episode["delivered"][-1]
-    ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
-           title=f"{steps * episode['dt']:g} s, {delivered.sum()} of {delivered.size} objects "
-                 "delivered")
-    ax.legend(handles=_legend(episode), loc="upper left", bbox_to_anchor=(1.01, 1.0),
-              fontsize="small")
+    ax.set(
+        xlabel="x (m)",
+        ylabel="y (m)",
+        aspect="equal",
+        title=f"{steps * episode['dt']:g} s, {delivered.sum()} of {delivered.size} objects "
+        "delivered",
+    )
+    ax.legend(
+        handles=_legend(episode), loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small"
+    )
     return save(fig, out_dir, name)
 
 
@@ -224,23 +272,31 @@ def _arena(ax, episode: dict) -> None:
     centre = goals.mean(0)
     radius = np.linalg.norm(goals - centre, axis=1).mean()
     angle = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(centre[0] + radius * np.cos(angle), centre[1] + radius * np.sin(angle),
-            color="0.8", linewidth=0.8, zorder=0)
+    ax.plot(
+        centre[0] + radius * np.cos(angle),
+        centre[1] + radius * np.sin(angle),
+        color="0.8",
+        linewidth=0.8,
+        zorder=0,
+    )
 
 
 def _rectangle(low: float, high: float):
     from matplotlib.patches import Rectangle
 
-    return Rectangle((low, low), high - low, high - low, fill=False, linestyle=":",
-                     edgecolor="0.6", zorder=0)
+    return Rectangle(
+        (low, low), high - low, high - low, fill=False, linestyle=":", edgecolor="0.6", zorder=0
+    )
 
 
 def _mass_markers(episode: dict) -> dict[float, tuple[str, float]]:
     """Marker and area per distinct mass: a small circle for an object one robot can carry,
     a square growing with the mass for a heavy one."""
     capacity = episode.get("capacity", 1.0)
-    return {m: ("o", 40.0) if m <= capacity else ("s", 40.0 + 30.0 * m / capacity)
-            for m in sorted(set(episode["mass"].tolist()))}
+    return {
+        m: ("o", 40.0) if m <= capacity else ("s", 40.0 + 30.0 * m / capacity)
+        for m in sorted(set(episode["mass"].tolist()))
+    }
 
 
 def _objects(ax, episode: dict) -> None:
@@ -251,8 +307,7 @@ def _objects(ax, episode: dict) -> None:
         ax.plot(path[:, l, 0], path[:, l, 1], color="0.45", linewidth=2.5, alpha=0.5, zorder=1)
         ax.scatter(*path[0, l], marker=marker, s=size, facecolor="0.7", edgecolor="k", zorder=3)
         ax.scatter(*goals[l], marker="*", s=120, color="gold", edgecolor="k", zorder=2)
-        ax.annotate(str(l), path[0, l], textcoords="offset points", xytext=(6, 6),
-                    fontsize=8)
+        ax.annotate(str(l), path[0, l], textcoords="offset points", xytext=(6, 6), fontsize=8)
         ax.annotate(str(l), goals[l], textcoords="offset points", xytext=(6, 6), fontsize=8)
 
 
@@ -263,10 +318,24 @@ def _robots(ax, episode: dict) -> None:
     for i, colour in enumerate(_colours(path.shape[1])):
         ax.plot(path[:, i, 0], path[:, i, 1], color=colour, linewidth=1.2, zorder=4)
         ax.scatter(*path[0, i], marker="o", s=25, color=colour, zorder=5)
-        ax.scatter(*start[sends[:, i], i].T, marker="^", s=18, color=colour, edgecolor="k",
-                   linewidth=0.4, zorder=6)
-        ax.scatter(*start[listens[:, i], i].T, marker="v", s=34, facecolor="none",
-                   edgecolor=colour, linewidth=0.8, zorder=6)
+        ax.scatter(
+            *start[sends[:, i], i].T,
+            marker="^",
+            s=18,
+            color=colour,
+            edgecolor="k",
+            linewidth=0.4,
+            zorder=6,
+        )
+        ax.scatter(
+            *start[listens[:, i], i].T,
+            marker="v",
+            s=34,
+            facecolor="none",
+            edgecolor=colour,
+            linewidth=0.8,
+            zorder=6,
+        )
 
 
 def _legend(episode: dict) -> list[Line2D]:
@@ -274,22 +343,55 @@ def _legend(episode: dict) -> list[Line2D]:
     handles = [Line2D([], [], color=c, label=f"robot {i}") for i, c in enumerate(_colours(n))]
     handles += [
         Line2D([], [], marker="o", color="0.3", linestyle="", label="robot start"),
-        Line2D([], [], marker="^", color="0.3", markeredgecolor="k", linestyle="",
-               label=r"sends $\varphi_i$ ($d_i = 1$)"),
-        Line2D([], [], marker="v", color="0.3", markerfacecolor="none", linestyle="",
-               label=r"listens ($\sigma_i = 1$)"),
+        Line2D(
+            [],
+            [],
+            marker="^",
+            color="0.3",
+            markeredgecolor="k",
+            linestyle="",
+            label=r"sends $\varphi_i$ ($d_i = 1$)",
+        ),
+        Line2D(
+            [],
+            [],
+            marker="v",
+            color="0.3",
+            markerfacecolor="none",
+            linestyle="",
+            label=r"listens ($\sigma_i = 1$)",
+        ),
         Line2D([], [], color="0.45", linewidth=2.5, alpha=0.5, label="object path"),
-        Line2D([], [], marker="*", color="gold", markeredgecolor="k", linestyle="",
-               markersize=12, label="goal"),
+        Line2D(
+            [],
+            [],
+            marker="*",
+            color="gold",
+            markeredgecolor="k",
+            linestyle="",
+            markersize=12,
+            label="goal",
+        ),
     ]
     for m, (marker, size) in _mass_markers(episode).items():
-        handles.append(Line2D([], [], marker=marker, color="0.7", markeredgecolor="k",
-                              linestyle="", markersize=np.sqrt(size), label=f"object, {m:g} kg"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker=marker,
+                color="0.7",
+                markeredgecolor="k",
+                linestyle="",
+                markersize=np.sqrt(size),
+                label=f"object, {m:g} kg",
+            )
+        )
     return handles
 
 
-def priorities(episode: dict, out_dir: Path, times: list[int] | None = None,
-               name: str = "priorities") -> list[Path]:
+def priorities(
+    episode: dict, out_dir: Path, times: list[int] | None = None, name: str = "priorities"
+) -> list[Path]:
     """Each robot's priority vector φ_i over the objects at several steps of the episode, one
     heatmap (robots x objects) per step, delivered objects greyed out and ticked "✓", a dot on
     the object each robot selected in the period ending then. ``times`` are step indices
@@ -301,29 +403,42 @@ def priorities(episode: dict, out_dir: Path, times: list[int] | None = None,
     n, m = phi.shape[1:]
     cols = 2 if m > 5 and len(times) > 2 else len(times)  # keep wide heatmaps on a 2 x 2 page
     rows = -(-len(times) // cols)
-    fig = Figure(figsize=(1.5 + cols * (0.4 * m + 0.9), rows * (0.35 * n + 1.3)),
-                 layout="constrained")
+    fig = Figure(
+        figsize=(1.5 + cols * (0.4 * m + 0.9), rows * (0.35 * n + 1.3)), layout="constrained"
+    )
     axes = fig.subplots(rows, cols, squeeze=False, sharey=True).ravel()
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")
     for ax, t in zip(axes, times, strict=False):
         delivered = episode["delivered"][t]  # [M]
         shown = np.where(delivered[None, :], np.nan, phi[t])  # NaN: drawn grey
         image = ax.imshow(shown, vmin=0.0, vmax=1.0, cmap=cmap, aspect="auto")
-        ax.scatter(episode["selection"][t], np.arange(n), marker="o", s=14, color="red",
-                   edgecolor="white", linewidth=0.5)
+        ax.scatter(
+            episode["selection"][t],
+            np.arange(n),
+            marker="o",
+            s=14,
+            color="red",
+            edgecolor="white",
+            linewidth=0.5,
+        )
         labels = [f"{l}✓" if delivered[l] else str(l) for l in range(m)]
         ax.set_xticks(range(m), labels, fontsize=8)
         ax.set_yticks(range(n))
         ax.set(title=f"t = {t * episode['dt']:g} s", xlabel="object l", ylabel="robot i")
-    for ax in axes[len(times):]:
+    for ax in axes[len(times) :]:
         ax.set_visible(False)
-    fig.colorbar(image, ax=list(axes), label=r"priority $\varphi_i^l$ (red dot: selected; "
-                 "grey: delivered)")
+    fig.colorbar(
+        image,
+        ax=list(axes),
+        label=r"priority $\varphi_i^l$ (red dot: selected; "
+        "grey: delivered)",
+    )
     return save(fig, out_dir, name)
 
 
-def animate(episode: dict, out_dir: Path, name: str = "episode", max_frames: int = 60,
-            frame_s: float = 0.15) -> list[Path]:
+def animate(
+    episode: dict, out_dir: Path, name: str = "episode", max_frames: int = 60, frame_s: float = 0.15
+) -> list[Path]:
     """The episode as a GIF (``<name>.gif``): robots coloured, objects grey, goals gold, at most
     ``max_frames`` frames of ``frame_s`` s each. Needs pillow; returns [] without it."""
     try:
@@ -342,11 +457,28 @@ def animate(episode: dict, out_dir: Path, name: str = "episode", max_frames: int
         ax.scatter(*goals.T, marker="*", s=80, color="gold", edgecolor="k")
         ax.scatter(*objects[t].T, s=30 + 25 * episode["mass"], color="0.6", edgecolor="k")
         ax.scatter(*robots[t].T, s=20, c=_colours(robots.shape[1]), zorder=3)
-        ax.set(xlim=limits, ylim=limits, aspect="equal",
-               title=f"t = {t * episode['dt']:g} s", xlabel="x (m)", ylabel="y (m)")
+        ax.set(
+            xlim=limits,
+            ylim=limits,
+            aspect="equal",
+            title=f"t = {t * episode['dt']:g} s",
+            xlabel="x (m)",
+            ylabel="y (m)",
+        )
         buffer = io.BytesIO()
         fig.savefig(buffer, format="png", dpi=80)
         frames.append(Image.open(buffer).convert("P"))
     duration = int(frame_s * 1000)
-    return [atomic_write(Path(out_dir) / f"{name}.gif", lambda tmp: frames[0].save(
-        tmp, format="GIF", save_all=True, append_images=frames[1:], duration=duration, loop=0))]
+    return [
+        atomic_write(
+            Path(out_dir) / f"{name}.gif",
+            lambda tmp: frames[0].save(
+                tmp,
+                format="GIF",
+                save_all=True,
+                append_images=frames[1:],
+                duration=duration,
+                loop=0,
+            ),
+        )
+    ]

@@ -20,9 +20,38 @@ from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
 METRICS = ("SR", "TT", "t_a")
-T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
-         2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
-         2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+T_975 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 """Two-sided 95% Student t quantiles (the 97.5% point) for 1..30 degrees of freedom."""
 ROWS = {"A": ["N", "M"], "B": ["P"]}
 """Row axes of each grid's table: grid A (scalability) by (N, M), grid B (versatility) by P."""
@@ -105,15 +134,18 @@ def _grid_table(rows: pd.DataFrame, index: list[str]) -> pd.DataFrame:
         table = rows.set_index([*index, "method"])[list(names)].rename(columns=names)
         table = table.unstack("method").swaplevel(axis=1)
         return table.set_axis(table.columns.set_names(["method", "metric"]), axis=1).reindex(
-            columns=columns)
+            columns=columns
+        )
 
     mean = wide({"SR": "SR", "TT": "TT"})
     ci = wide({"SR_ci": "SR", "TT_ci": "TT"})
     grid = rows["grid"].iloc[0]
     cell = ", ".join(f"{a}={rows[a].iloc[0]:g}" for a in ("N", "M", "P") if a not in index)
-    caption = (f"Grid {grid}: SR (fraction of trials) and TT (s, over successful trials), "
-               f"mean ± 95% CI over training seeds{'; ' + cell if cell else ''}. "
-               "Bold: highest SR; lowest TT among methods with SR = 1.")
+    caption = (
+        f"Grid {grid}: SR (fraction of trials) and TT (s, over successful trials), "
+        f"mean ± 95% CI over training seeds{'; ' + cell if cell else ''}. "
+        "Bold: highest SR; lowest TT among methods with SR = 1."
+    )
     return _table(mean, ci, best_cells(mean), caption)
 
 
@@ -137,8 +169,7 @@ def _t_a_table(agg: pd.DataFrame) -> pd.DataFrame:
     rows = agg[at] if at.any() else agg
     cells = list(dict.fromkeys(zip(rows["N"], rows["M"], rows["P"], strict=True)))
     labels = {c: f"N={c[0]}, M={c[1]}, P={c[2]:g}" for c in cells}
-    keyed = rows.assign(cell=[labels[c] for c in zip(rows["N"], rows["M"], rows["P"],
-                                                      strict=True)])
+    keyed = rows.assign(cell=[labels[c] for c in zip(rows["N"], rows["M"], rows["P"], strict=True)])
     # one grid may repeat a cell of another (B's P=0.5 is A's (6, 10)): keep its first row
     keyed = keyed.drop_duplicates(["cell", "method"])
     methods = list(dict.fromkeys(keyed["method"]))
@@ -149,8 +180,10 @@ def _t_a_table(agg: pd.DataFrame) -> pd.DataFrame:
         return wide.reindex(index=methods, columns=order).rename_axis(columns=None)
 
     mean = pivot("t_a")
-    caption = ("t_a: time (s) during which two or more objects move at once, over successful "
-               "trials, mean ± 95% CI over training seeds.")
+    caption = (
+        "t_a: time (s) during which two or more objects move at once, over successful "
+        "trials, mean ± 95% CI over training seeds."
+    )
     return _table(mean, pivot("t_a_ci"), pd.DataFrame(False, mean.index, mean.columns), caption)
 
 
@@ -171,8 +204,12 @@ def write_tables(tables: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     paths, floats = [], []
     for name, table in tables.items():
-        paths.append(atomic_write(out_dir / f"{name}.csv",
-                                  lambda tmp, t=table: _plain(t).to_csv(tmp, float_format="%.6g")))
+        paths.append(
+            atomic_write(
+                out_dir / f"{name}.csv",
+                lambda tmp, t=table: _plain(t).to_csv(tmp, float_format="%.6g"),
+            )
+        )
         paths.append(atomic_write_text(out_dir / f"{name}.md", markdown(table)))
         tabular = latex(table)
         paths.append(atomic_write_text(out_dir / f"{name}.tex", tabular))
@@ -247,8 +284,9 @@ def latex(table: pd.DataFrame) -> str:
     if isinstance(table.columns, pd.MultiIndex):
         groups = list(dict.fromkeys(table.columns.get_level_values(0)))
         widths = [sum(1 for c in table.columns if c[0] == g) for g in groups]
-        top = [f"\\multicolumn{{{w}}}{{c}}{{{escape(g)}}}" for g, w in zip(groups, widths,
-                                                                          strict=True)]
+        top = [
+            f"\\multicolumn{{{w}}}{{c}}{{{escape(g)}}}" for g, w in zip(groups, widths, strict=True)
+        ]
         lines.append(" & ".join([""] * n_index + top) + " \\\\")
         start, rules = n_index + 1, []
         for w in widths:
@@ -275,13 +313,28 @@ def _latex_float(tabular: str, caption: str) -> str:
     caption = escape(caption).replace("±", "$\\pm$")
     # shrink a table wider than the page to fit; leave narrower ones at their natural size
     fit = "\\resizebox{\\ifdim\\width>\\textwidth\\textwidth\\else\\width\\fi}{!}{%\n"
-    return ("\\begin{table}[ht]\n\\centering\n" + fit + tabular
-            + "}\n\\caption{" + caption + "}\n\\end{table}\n")
+    return (
+        "\\begin{table}[ht]\n\\centering\n"
+        + fit
+        + tabular
+        + "}\n\\caption{"
+        + caption
+        + "}\n\\end{table}\n"
+    )
 
 
-_LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-                   "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-                   "^": r"\textasciicircum{}"}
+_LATEX_SPECIALS = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
 
 
 def escape(text: str) -> str:
@@ -312,8 +365,11 @@ def write_report(
     out_dir = Path(out_dir)
     paths = list(write_results(results, out_dir).values())
     agg = aggregate(results)
-    paths.append(atomic_write(out_dir / "aggregate.csv",
-                              lambda tmp: agg.to_csv(tmp, index=False, float_format="%.6g")))
+    paths.append(
+        atomic_write(
+            out_dir / "aggregate.csv", lambda tmp: agg.to_csv(tmp, index=False, float_format="%.6g")
+        )
+    )
     paths.append(atomic_write_text(out_dir / "aggregate.md", _aggregate_markdown(agg)))
     paths += write_tables(study_tables(agg), out_dir)
     fig_dir = out_dir / "figures"

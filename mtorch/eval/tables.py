@@ -12,10 +12,13 @@ from mtorch.io import atomic_write, atomic_write_text
 def write_results(results: pd.DataFrame, output_dir: Path) -> dict[str, Path]:
     """Write ``results.csv``, ``results.md`` and ``results.tex`` into ``output_dir``."""
     paths = {
-        "csv": atomic_write(output_dir / "results.csv",
-                            lambda tmp: results.to_csv(tmp, index=False, float_format="%.4g")),
-        "md": atomic_write_text(output_dir / "results.md",
-                                results.to_markdown(index=False, floatfmt=".3g") + "\n"),
+        "csv": atomic_write(
+            output_dir / "results.csv",
+            lambda tmp: results.to_csv(tmp, index=False, float_format="%.4g"),
+        ),
+        "md": atomic_write_text(
+            output_dir / "results.md", results.to_markdown(index=False, floatfmt=".3g") + "\n"
+        ),
         "tex": atomic_write_text(output_dir / "results.tex", _latex(results)),
     }
     return paths

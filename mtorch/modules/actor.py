@@ -53,9 +53,16 @@ def make_actor(env: EnvBase, depth: int = 4, num_cells: int = 64) -> Probabilist
     action_spec = env.full_action_spec_unbatched[env.action_key]
     net = nn.Sequential(
         ObservationScale(cfg),
-        MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=action_spec.shape[-1],
-                      n_agents=cfg.n_robots, centralized=False, share_params=True,
-                      depth=depth, num_cells=num_cells, activation_class=nn.ReLU),
+        MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=action_spec.shape[-1],
+            n_agents=cfg.n_robots,
+            centralized=False,
+            share_params=True,
+            depth=depth,
+            num_cells=num_cells,
+            activation_class=nn.ReLU,
+        ),
     )
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=[OBS], out_keys=[PARAM]),
@@ -68,8 +75,13 @@ def make_actor(env: EnvBase, depth: int = 4, num_cells: int = 64) -> Probabilist
     )
 
 
-GLOBAL_STATE = [("agents", "phi"), ("objects", "position"), ("objects", "velocity"),
-                ("objects", "delivered"), ("objects", "mass")]
+GLOBAL_STATE = [
+    ("agents", "phi"),
+    ("objects", "position"),
+    ("objects", "velocity"),
+    ("objects", "delivered"),
+    ("objects", "mass"),
+]
 """Env state the critic may see besides the observations (``global_state=True``)."""
 
 
@@ -89,9 +101,16 @@ class CriticInput(nn.Module):
         parts = [self.scale(obs), 2.0 * action - 1.0]  # [*B, N, F]
         if self.global_state:
             phi, position, velocity, delivered, mass = state
-            shared = torch.cat([phi.flatten(-2), ((position - self.center) / self.span).flatten(-2),
-                                (velocity / self.speed).flatten(-2), delivered.flatten(-2).float(),
-                                (mass / self.heavy).flatten(-2)], -1)  # [*B, G]
+            shared = torch.cat(
+                [
+                    phi.flatten(-2),
+                    ((position - self.center) / self.span).flatten(-2),
+                    (velocity / self.speed).flatten(-2),
+                    delivered.flatten(-2).float(),
+                    (mass / self.heavy).flatten(-2),
+                ],
+                -1,
+            )  # [*B, G]
             parts.append(shared.unsqueeze(-2).expand(*obs.shape[:-1], shared.shape[-1]))
         return torch.cat(parts, -1)
 
@@ -112,21 +131,36 @@ def make_critic(
     inputs = obs_dim + action_dim + (CriticInput.global_size(cfg) if global_state else 0)
     state_keys = GLOBAL_STATE if global_state else []
     return TensorDictSequential(
-        TensorDictModule(CriticInput(cfg, global_state), in_keys=[OBS, env.action_key, *state_keys],
-                         out_keys=[OBS_ACTION]),
         TensorDictModule(
-            MultiAgentMLP(n_agent_inputs=inputs, n_agent_outputs=1, n_agents=cfg.n_robots,
-                          centralized=True, share_params=True, depth=depth, num_cells=num_cells,
-                          activation_class=nn.ReLU),
-            in_keys=[OBS_ACTION], out_keys=[Q_VALUE],
+            CriticInput(cfg, global_state),
+            in_keys=[OBS, env.action_key, *state_keys],
+            out_keys=[OBS_ACTION],
+        ),
+        TensorDictModule(
+            MultiAgentMLP(
+                n_agent_inputs=inputs,
+                n_agent_outputs=1,
+                n_agents=cfg.n_robots,
+                centralized=True,
+                share_params=True,
+                depth=depth,
+                num_cells=num_cells,
+                activation_class=nn.ReLU,
+            ),
+            in_keys=[OBS_ACTION],
+            out_keys=[Q_VALUE],
         ),
     )
 
 
 def observation_signature(cfg: TransportConfig) -> dict:
     """What an actor checkpoint must agree on with the env it acts in."""
-    return {"obs_dim": cfg.obs_dim, "n_neighbours": cfg.n_neighbours,
-            "observe_priorities": cfg.observe_priorities, "action_dim": cfg.action_dim}
+    return {
+        "obs_dim": cfg.obs_dim,
+        "n_neighbours": cfg.n_neighbours,
+        "observe_priorities": cfg.observe_priorities,
+        "action_dim": cfg.action_dim,
+    }
 
 
 def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
@@ -139,8 +173,10 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no actor checkpoint at {path}: train it with mtorch-train, "
-                                "or point checkpoint_dir=... at a run's checkpoints")
+        raise FileNotFoundError(
+            f"no actor checkpoint at {path}: train it with mtorch-train, "
+            "or point checkpoint_dir=... at a run's checkpoints"
+        )
     saved = torch.load(path, map_location=device, weights_only=False)
     check_signature(saved["signature"], env_cfg, path)
     env = TransportEnv(env_cfg, num_envs=1, device=device)
@@ -156,4 +192,6 @@ def check_signature(saved: dict, env_cfg: TransportConfig, path: str | Path) -> 
     diff = {k: (saved.get(k), v) for k, v in expected.items() if saved.get(k) != v}
     if diff:
         detail = ", ".join(f"{k}: checkpoint {a!r} vs env {b!r}" for k, (a, b) in diff.items())
-        raise ValueError(f"checkpoint {path} does not match the env's observation layout ({detail})")
+        raise ValueError(
+            f"checkpoint {path} does not match the env's observation layout ({detail})"
+        )

@@ -85,8 +85,13 @@ class NearestOnePolicy(TensorDictModuleBase):
     def __init__(self, stuck_threshold: float = 1.0, generator: torch.Generator | None = None):
         super().__init__()
         self.stuck_threshold = stuck_threshold
-        self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED, ("agents", "stuck_time"),
-                        ("agents", "selection")]
+        self.in_keys = [
+            ROBOT_POS,
+            OBJECT_POS,
+            DELIVERED,
+            ("agents", "stuck_time"),
+            ("agents", "selection"),
+        ]
         self.out_keys = [ACTION, self.memory_key]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -111,12 +116,19 @@ class HandsetPolicy(TensorDictModuleBase):
 
     action_mode = "priority"
 
-    def __init__(self, n_neighbours: int = 2, generator: torch.Generator | None = None,
-                 action_key=ACTION) -> None:
+    def __init__(
+        self, n_neighbours: int = 2, generator: torch.Generator | None = None, action_key=ACTION
+    ) -> None:
         super().__init__()
         self.n_neighbours = n_neighbours
-        self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED, ("agents", "phi"),
-                        ("agents", "selection"), ("objects", "velocity")]
+        self.in_keys = [
+            ROBOT_POS,
+            OBJECT_POS,
+            DELIVERED,
+            ("agents", "phi"),
+            ("agents", "selection"),
+            ("objects", "velocity"),
+        ]
         self.out_keys = [action_key]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
