@@ -13,10 +13,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict, TensorDictBase
-from torchrl.envs.utils import step_mdp
 
 from mtorch.config import CONF_DIR, EvalConfig, register_configs, to_typed
-from mtorch.envs.transport import TransportConfig, TransportEnv, nearest_objects
+from mtorch.envs.transport import TransportConfig, TransportEnv, advance, nearest_objects
 
 register_configs()
 
@@ -51,18 +50,6 @@ def _td_equal(a: TensorDictBase, b: TensorDictBase) -> bool:
     return all(torch.equal(a.get(k), b.get(k)) for k in keys_a)
 
 
-def _next_step(env: TransportEnv, td: TensorDictBase) -> TensorDictBase:
-    """What a user loop does between steps; keeps the policies' memory keys."""
-    return step_mdp(
-        td,
-        keep_other=True,
-        exclude_action=True,
-        action_keys=env.action_keys,
-        reward_keys=env.reward_keys,
-        done_keys=env.done_keys,
-    )
-
-
 @pytest.fixture
 def tiny_cfg() -> TransportConfig:
     return TINY
@@ -83,7 +70,7 @@ def td_equal() -> Callable[[TensorDictBase, TensorDictBase], bool]:
 @pytest.fixture
 def next_step() -> Callable[[TransportEnv, TensorDictBase], TensorDictBase]:
     """``next_step(env, td)``: ``step_mdp`` as a user loop calls it (memory keys kept)."""
-    return _next_step
+    return advance
 
 
 @pytest.fixture
@@ -136,7 +123,7 @@ def run_policy() -> Callable[..., list[TensorDictBase]]:
             history.append(td.clone())
             if td.get(("next", "done")).all():
                 break
-            td = _next_step(env, td)
+            td = advance(env, td)
         return history
 
     return run

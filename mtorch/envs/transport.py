@@ -40,6 +40,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import step_mdp
 
 ACTION_MODES = ("priority", "select")
 _CONTACT_EPS = 1e-5  # m; absorbs rounding when a robot stops exactly at the contact radius
@@ -657,3 +658,17 @@ class TransportEnv(EnvBase):
             batch_size=[b],
             device=self.device,
         )
+
+
+def advance(env: EnvBase, td: TensorDictBase) -> TensorDictBase:
+    """The input of the next step after ``env.step(td)``: TorchRL's ``step_mdp``, keeping every
+    key outside "next" (``keep_other``) so a scripted policy's memory (e.g. Nearest-one's lock)
+    carries over."""
+    return step_mdp(
+        td,
+        keep_other=True,
+        exclude_action=True,
+        action_keys=env.action_keys,
+        reward_keys=env.reward_keys,
+        done_keys=env.done_keys,
+    )

@@ -15,13 +15,11 @@ from pathlib import Path
 
 import pandas as pd
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
 from mtorch.config import EvalConfig, MethodConfig
-from mtorch.envs import TransportConfig, TransportEnv
+from mtorch.envs import TransportConfig, TransportEnv, advance
 from mtorch.modules import checkpoint_path, make_policy
 
 COLUMNS = ["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
@@ -51,20 +49,8 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
         finished |= after.get("done").squeeze(-1)
         if finished.all():
             break
-        td = _next_step(env, td)
+        td = advance(env, td)
     return {"success": success, "completion_time": completion, "parallel_time": parallel}
-
-
-def _next_step(env: TransportEnv, td: TensorDictBase) -> TensorDictBase:
-    # keep_other carries the policies' memory keys (e.g. Nearest-one's lock) to the next step
-    return step_mdp(
-        td,
-        keep_other=True,
-        exclude_action=True,
-        action_keys=env.action_keys,
-        reward_keys=env.reward_keys,
-        done_keys=env.done_keys,
-    )
 
 
 def summarize(trials: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -18,9 +18,8 @@ import torch
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs.utils import step_mdp
 
-from mtorch.envs.transport import TransportConfig, TransportEnv
+from mtorch.envs.transport import TransportConfig, TransportEnv, advance
 from mtorch.io import atomic_write
 
 FORMATS = ("png", "pdf")
@@ -205,15 +204,7 @@ def record_episode(
         frames.append(_frame(td.get("next")))
         if td.get(("next", "done")).all():
             break
-        # keep_other carries a scripted policy's memory (e.g. Nearest-one's lock) to the next step
-        td = step_mdp(
-            td,
-            keep_other=True,
-            exclude_action=True,
-            action_keys=env.action_keys,
-            reward_keys=env.reward_keys,
-            done_keys=env.done_keys,
-        )
+        td = advance(env, td)
     episode = {key: np.stack([f[key] for f in frames]) for key in frames[0]}
     episode["goals"] = env.goals.cpu().numpy()
     episode["mass"] = td.get(("objects", "mass"))[0, :, 0].cpu().numpy()
