@@ -216,7 +216,9 @@ def write_tables(tables: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
         floats.append(_latex_float(tabular, table.attrs.get("caption", name)))
     document = (
         "\\documentclass{article}\n\\usepackage[utf8]{inputenc}\n\\usepackage{booktabs}\n"
-        "\\usepackage{graphicx}\n\\begin{document}\n" + "\n".join(floats) + "\\end{document}\n"
+        "\\usepackage{graphicx}\n\\usepackage[landscape,margin=1.5cm]{geometry}\n\\begin{document}\n"
+        + "\n".join(floats)
+        + "\\end{document}\n"
     )
     paths.append(atomic_write_text(out_dir / "tables.tex", document))
     return paths
