@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -195,3 +196,9 @@ def test_sweep_through_a_launcher(tmp_path, launcher):
     )
     for seed in (0, 1):
         assert (tmp_path / "sweep" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(CONF_DIR) / "algo").glob("*.yaml")))
+def test_every_algo_config_composes(name):
+    cfg = compose_train([f"algo={name}"])
+    assert cfg.algo.batch_size == 16  # the tiny overrides still apply on top
