@@ -190,3 +190,16 @@ def test_parallel_jobs_give_the_same_rows(tiny_eval_cfg):
     serial = evaluate(tiny_eval_cfg)
     parallel = evaluate(dataclasses.replace(tiny_eval_cfg, jobs=2))
     pd.testing.assert_frame_equal(serial, parallel)
+
+
+def test_published_actors_evaluate_out_of_the_box(compose_eval):
+    overrides = [
+        "trials=2",
+        "jobs=1",
+        "methods=[ours,local,nocom,nodynamics]",
+        "grid@grids.A=train_cell",
+        "~grids.B",
+        "env.horizon=30",
+    ]
+    results = evaluate(to_typed(compose_eval(overrides), EvalConfig))
+    assert len(results) == 4 * 3 and set(results.seed) == {0, 1, 2}
