@@ -385,6 +385,7 @@ def write_report(
     if episode is not None:
         paths += figures.trajectories(episode, fig_dir)
         paths += figures.priorities(episode, fig_dir)
+        paths += figures.animate(episode, fig_dir)  # a GIF of the episode, when pillow is there
     return {str(path.relative_to(out_dir)): path for path in paths}
 
 
