@@ -81,6 +81,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         device=cfg.device,
     )
     explore = TensorDictSequential(actor, noise)
+    expert = HandsetPolicy(env_cfg.n_neighbours, action_key=EXPERT)  # target of the cloning term
 
     # -- loss and target updates -------------------------------------------------------------
     loss = DDPGLoss(
@@ -106,8 +107,6 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             loss.value_network_params.flatten_keys().values(), lr=algo.critic_lr
         ),
     }
-
-    expert = HandsetPolicy(env_cfg.n_neighbours, action_key=EXPERT)
 
     # -- buffer ----------------------------------------------------------------------------
     buffer = ReplayBuffer(
