@@ -112,7 +112,7 @@ train_seeds:
 - 0
 - 1
 - 2
-checkpoint_dir: /work/main/outputs/reproduce/reference/train
+checkpoint_dir: /work/main/outputs/reproduce/reference_bc/train
 device: cpu
 threads: 1
 jobs: 2

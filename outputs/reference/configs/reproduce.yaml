@@ -7,11 +7,9 @@ seeds:
 - 0
 - 1
 - 2
-algo: maddpg_handset
+algo: maddpg_bc
 train_overrides:
 - algo.total_frames=1500000
-- algo.critic_warmup_frames=300000
-- algo.bc_anneal_frames=1500000
 - algo.anneal_frames=1500000
 - eval_every=250000
 - eval_trials=200

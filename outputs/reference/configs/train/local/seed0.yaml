@@ -40,20 +40,21 @@ algo:
   batch_size: 1024
   updates_per_batch: 4
   gamma: 0.99
-  actor_lr: 0.0003
+  actor_lr: 0.0001
   critic_lr: 0.001
   tau: 0.005
   max_grad_norm: 10.0
   depth: 4
   num_cells: 64
+  critic_state: false
   sigma_init: 0.1
   sigma_end: 0.02
   anneal_frames: 1500000
   warm_start: handset
   warm_start_frames: 200000
-  bc_weight: 1.0
-  bc_anneal_frames: 1500000
-  critic_warmup_frames: 300000
+  bc_weight: 5.0
+  bc_anneal_frames: 0
+  critic_warmup_frames: 500000
 seed: 0
 device: cpu
 logger: csv
