@@ -10,13 +10,13 @@ frames). Target: that budget in at most 30 minutes on 2 CPU cores.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
 
 import torch
+from hydra import compose, initialize_config_dir
 
-from mtorch.config import AlgoConfig, TrainConfig
+from mtorch.config import CONF_DIR, AlgoConfig, TrainConfig, to_typed
 
 STUDY_FRAMES = 200_000 * 150
 TARGET_MINUTES = 30.0
@@ -25,35 +25,28 @@ TARGET_MINUTES = 30.0
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=400_000, help="frames to run")
-    parser.add_argument("--method", default="ours", choices=["ours", "local", "nocom"])
+    parser.add_argument("--method", default="ours", choices=["ours", "local", "nocom", "nodynamics"])
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     from mtorch.train import train  # after set_num_threads
 
+    # the shipped config (conf/train.yaml with the method's YAML), shortened to --frames
     shipped = AlgoConfig()
-    algo = dataclasses.replace(
-        shipped,
-        total_frames=args.frames,
-        init_random_frames=min(shipped.init_random_frames, args.frames // 4),
-        buffer_size=min(shipped.buffer_size, args.frames),
-    )
-    from mtorch.config import MethodConfig
-
-    method = {
-        "ours": MethodConfig(),
-        "local": MethodConfig(global_comm=False),
-        "nocom": MethodConfig(global_comm=False, observe_priorities=False),
-    }[args.method]
-    cfg = TrainConfig(
-        method=method,
-        algo=algo,
-        eval_every=10**12,
-        checkpoint_every=10**12,
-        eval_trials=1,
-        progress=False,
-    )
+    overrides = [
+        f"method={args.method}",
+        f"algo.total_frames={args.frames}",
+        f"algo.init_random_frames={min(shipped.init_random_frames, args.frames // 4)}",
+        f"algo.buffer_size={min(shipped.buffer_size, args.frames)}",
+        f"eval_every={10**12}",
+        f"checkpoint_every={10**12}",
+        "eval_trials=1",
+        "progress=false",
+    ]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = to_typed(compose("train", overrides=overrides), TrainConfig)
+    algo = cfg.algo
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         metrics = train(cfg, out)

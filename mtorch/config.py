@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -289,22 +290,15 @@ def _reject_unknown(node: Any, schema: Any, prefix: str) -> None:
     if isinstance(node, ListConfig) or not isinstance(node, DictConfig):
         return
     if dataclasses.is_dataclass(schema):
-        fields = {f.name: f.type for f in dataclasses.fields(schema)}
-        hints = _type_hints(schema)
+        hints = typing.get_type_hints(schema)  # field name -> resolved type
         for key in node:
-            if key not in fields:
+            if key not in hints:
                 raise ValueError(
                     f"unknown config key {prefix + str(key)!r}; "
-                    f"{schema.__name__} has {sorted(fields)}"
+                    f"{schema.__name__} has {sorted(hints)}"
                 )
             _reject_unknown(node[key], hints.get(key), f"{prefix}{key}.")
     elif getattr(schema, "__origin__", None) is dict:
         value_type = schema.__args__[1]
         for key in node:
             _reject_unknown(node[key], value_type, f"{prefix}{key}.")
-
-
-def _type_hints(schema: type) -> dict[str, Any]:
-    import typing
-
-    return typing.get_type_hints(schema)

@@ -47,7 +47,6 @@ STORED_KEYS = [  # what a transition keeps in the replay buffer
     ("next", "agents", "reward"),
     ("next", "agents", "done"),
     ("next", "agents", "terminated"),
-    EXPERT,
 ]
 
 
@@ -69,9 +68,10 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     # -- modules ---------------------------------------------------------------------------
     actor = make_actor(env, algo.depth, algo.num_cells).to(cfg.device)
     critic = make_critic(env, algo.depth, algo.num_cells, algo.critic_state).to(cfg.device)
-    stored = STORED_KEYS + (
-        GLOBAL_STATE + [("next", *k) for k in GLOBAL_STATE] if algo.critic_state else []
-    )
+    cloning = algo.bc_weight > 0  # the replayed hand-set action is needed only then
+    stored = STORED_KEYS + ([EXPERT] if cloning else [])
+    if algo.critic_state:
+        stored += GLOBAL_STATE + [("next", *k) for k in GLOBAL_STATE]
     noise = AdditiveGaussianModule(
         spec=env.full_action_spec_unbatched[env.action_key].to(cfg.device),
         sigma_init=float(algo.sigma_init),
@@ -127,7 +127,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     }
     episode_sums = torch.zeros(algo.num_envs, 2, device=cfg.device)  # running R1, R2
     rng_state = None
-    metrics: dict[str, float] = {}
+    warm: dict[str, float] = {}
     if cfg.resume and (ckpt_dir / "last.pt").is_file():
         saved = torch.load(ckpt_dir / "last.pt", map_location=cfg.device, weights_only=False)
         loss.load_state_dict(saved["loss"])
@@ -140,17 +140,15 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     elif algo.warm_start == "handset":
         from mtorch.warm_start import clone_handset
 
-        metrics.update(
-            clone_handset(
-                actor,
-                env_cfg,
-                algo,
-                cfg.device,
-                buffer,
-                seed=cfg.seed + 7919,
-                stored_keys=stored,
-                prepare=_with_agent_done,
-            )
+        warm = clone_handset(
+            actor,
+            env_cfg,
+            algo,
+            cfg.device,
+            buffer,
+            seed=cfg.seed + 7919,
+            stored_keys=stored,
+            prepare=_with_agent_done,
         )
 
     # -- collector -------------------------------------------------------------------------
@@ -182,6 +180,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         dynamic_ncols=True,
         mininterval=10.0,
     )
+    for name, value in warm.items():
+        logger.log_scalar(name, value, step=counters["frames"])
+    metrics: dict[str, float] = dict(warm)
     clock = time.perf_counter()
 
     # -- loop ------------------------------------------------------------------------------
@@ -190,8 +191,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     for data in collector if remaining > 0 else []:
         timers["collect"] += time.perf_counter() - tick
         data = _with_agent_done(data, env)
-        expert_action = expert(data.reshape(-1)).get(EXPERT)
-        data.set(EXPERT, expert_action.reshape(data.get(env.action_key).shape))
+        if cloning:
+            expert_action = expert(data.reshape(-1)).get(EXPERT)
+            data.set(EXPERT, expert_action.reshape(data.get(env.action_key).shape))
         stats = _episode_stats(data, episode_sums)
         buffer.extend(data.select(*stored).reshape(-1))
         counters["frames"] += data.numel()
@@ -235,17 +237,15 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         metrics["train/frames_per_s"] = counters["frames"] / max(elapsed, 1e-9)
 
         for name, value in metrics.items():
-            logger.log_scalar(name, value, step=counters["frames"])
+            if name not in warm:
+                logger.log_scalar(name, value, step=counters["frames"])
         if counters["frames"] - counters["last_eval"] >= cfg.eval_every:
             counters["last_eval"] = counters["frames"]
             evaluation = _evaluate(actor, cfg, env_cfg)
             for name, value in evaluation.items():
                 logger.log_scalar(name, value, step=counters["frames"])
             bar.set_postfix(SR=evaluation["eval/SR"], TT=evaluation["eval/TT"], refresh=False)
-            if _better(evaluation, counters.get("best")):
-                counters["best"] = {k: evaluation[k] for k in ("eval/SR", "eval/TT")}
-                counters["best"]["frames"] = counters["frames"]
-                _save_actor(ckpt_dir / "best.pt", actor, cfg, env_cfg)
+            _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
         bar.update(data.numel())
         bar.set_description(
             f"R1={metrics.get('train/R1', math.nan):.2f} "
@@ -272,12 +272,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         logger.log_scalar(name, value, step=counters["frames"])
     metrics.update(evaluation)
     _save_actor(ckpt_dir / "actor.pt", actor, cfg, env_cfg)
-    if _better(evaluation, counters.get("best")):
-        counters["best"] = {
-            **{k: evaluation[k] for k in ("eval/SR", "eval/TT")},
-            "frames": counters["frames"],
-        }
-        _save_actor(ckpt_dir / "best.pt", actor, cfg, env_cfg)
+    _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
     metrics.update({f"best/{k.split('/')[-1]}": v for k, v in counters["best"].items()})
     metrics["train/frames"] = counters["frames"]
     metrics["train/updates"] = counters["updates"]
@@ -290,6 +285,17 @@ def _imitation_loss(actor, batch: TensorDictBase, action_key) -> torch.Tensor:
     that tanh can reach)."""
     predicted = actor(batch.select(("agents", "observation"))).get(action_key)
     return torch.nn.functional.mse_loss(predicted, clamp_target(batch.get(EXPERT)))
+
+
+def _keep_best(evaluation: dict, counters: dict, path: Path, actor, cfg, env_cfg) -> None:
+    """Save the actor to ``path`` when ``evaluation`` beats the best so far (``_better``)."""
+    if _better(evaluation, counters.get("best")):
+        counters["best"] = {
+            "eval/SR": evaluation["eval/SR"],
+            "eval/TT": evaluation["eval/TT"],
+            "frames": counters["frames"],
+        }
+        _save_actor(path, actor, cfg, env_cfg)
 
 
 def _better(evaluation: dict, best: dict | None) -> bool:

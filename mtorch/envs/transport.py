@@ -141,9 +141,7 @@ class TransportConfig:
     @property
     def obs_dim(self) -> int:
         """Size of o_i; depends on K and the variant only, so one actor runs any N and M."""
-        k = self.n_neighbours
-        phi = k if self.observe_priorities else 0
-        return 2 + phi + k * (2 + phi + 1) + k * (2 + 2 + 2 + 1)
+        return max(part.stop for part in observation_layout(self).values())
 
     @property
     def action_dim(self) -> int:
@@ -553,14 +551,17 @@ class TransportEnv(EnvBase):
                     f"{self.action_key} holds object indices outside "
                     f"[0, {cfg.n_objects - 1}]: {selection[bad].unique().tolist()}"
                 )
-            phi, sends, listens = s["phi"], torch.zeros_like(s["sends"]), s["listens"] & False
+            phi, sends, listens = (
+                s["phi"],
+                torch.zeros_like(s["sends"]),
+                torch.zeros_like(s["listens"]),
+            )
         robot_pos, object_pos, delivered = physics_period(
             s["robot_pos"], s["object_pos"], s["mass"], s["delivered"], selection, self.goals, cfg
         )
-        displacement = object_pos - s["object_pos"]
-        moved = (displacement != 0).any(-1)  # [B, M]
+        object_vel = (object_pos - s["object_pos"]) / cfg.period  # mean over the period
+        moved = (object_vel != 0).any(-1)  # [B, M]
         newly = (delivered & ~s["delivered"]).sum(-1).to(phi.dtype)
-        speed = length(displacement) / cfg.period  # ‖v_l‖, [B, M]
         target = object_pos.gather(1, selection.unsqueeze(-1).expand(-1, -1, 2))
         at_object = length(target - robot_pos) <= cfg.contact_radius + _CONTACT_EPS
         stuck = at_object & ~moved.gather(1, selection) & ~delivered.gather(1, selection)
@@ -572,7 +573,7 @@ class TransportEnv(EnvBase):
             object_pos=object_pos,
             mass=s["mass"],
             delivered=delivered,
-            object_vel=displacement / cfg.period,
+            object_vel=object_vel,
             moved=moved,
             phi=phi.masked_fill(delivered.unsqueeze(1), 0.0),
             selection=selection,
@@ -583,7 +584,7 @@ class TransportEnv(EnvBase):
             object_valid=object_valid,
             steps=s["steps"] + 1,
             r1=newly,
-            r2=speed.sum(-1),
+            r2=length(object_vel).sum(-1),  # Σ_l ‖v_l‖
             n_moving=moved.sum(-1).to(phi.dtype),
             batch_size=s.batch_size,
             device=self.device,
@@ -591,7 +592,7 @@ class TransportEnv(EnvBase):
         return self._output(self._state, with_reward=True)
 
     def _decide(self, s: TensorDict, action: torch.Tensor):
-        """Steps 1–3 of SPEC §2's order: gates, priority integration, zeroing and selection."""
+        """Steps 1–3 of SPEC §2's order: gates, priority integration and selection."""
         cfg, k = self.cfg, self.cfg.n_neighbours
         reference_k, alpha, beta = action[..., :k], action[..., k], action[..., k + 1]
         selected_moved = s["moved"].gather(1, s["selection"])

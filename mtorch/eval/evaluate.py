@@ -21,6 +21,7 @@ from tqdm import tqdm
 from mtorch.config import EvalConfig, MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv, advance
 from mtorch.modules import checkpoint_path, make_policy
+from mtorch.modules.actor import require_checkpoint
 
 COLUMNS = ["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
 
@@ -92,13 +93,7 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
     for name in cfg.methods:  # a missing checkpoint fails before any work
         if cfg.method_defs[name].policy == "learned":
             for seed in cfg.train_seeds:
-                path = checkpoint_path(cfg.checkpoint_dir, name, seed)
-                if not path.is_file():
-                    raise FileNotFoundError(
-                        f"no actor checkpoint at {path} for method {name!r}; "
-                        "train it with mtorch-train, or point "
-                        "checkpoint_dir=... at a run's checkpoints"
-                    )
+                require_checkpoint(checkpoint_path(cfg.checkpoint_dir, name, seed))
     run = functools.partial(_evaluate_job, cfg)
     progress = functools.partial(tqdm, total=len(jobs), desc="eval", unit="cell", leave=False)
     if cfg.jobs > 1 and len(jobs) > 1:

@@ -171,12 +171,7 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     """
     from mtorch.envs import TransportEnv
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"no actor checkpoint at {path}: train it with mtorch-train, "
-            "or point checkpoint_dir=... at a run's checkpoints"
-        )
+    path = require_checkpoint(path)
     saved = torch.load(path, map_location=device, weights_only=False)
     check_signature(saved["signature"], env_cfg, path)
     env = TransportEnv(env_cfg, num_envs=1, device=device)
@@ -184,6 +179,17 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     actor = make_actor(env, **arch).to(device)
     actor.load_state_dict(saved["actor"])
     return actor.eval()
+
+
+def require_checkpoint(path: str | Path) -> Path:
+    """``path``, or a FileNotFoundError that says how to get the checkpoint."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no actor checkpoint at {path}: train it with mtorch-train, "
+            "or point checkpoint_dir=... at a run's checkpoints"
+        )
+    return path
 
 
 def check_signature(saved: dict, env_cfg: TransportConfig, path: str | Path) -> None:
