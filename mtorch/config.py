@@ -143,6 +143,10 @@ class AlgoConfig:
     """Optimiser steps per collected batch (the update-to-data ratio)."""
     gamma: float = 0.99
     """Discount."""
+    n_steps: int = 1
+    """Steps of the return behind each critic target (torchrl MultiStepTransform on the replay
+    buffer): 1 is TD(0); more lets a late deadlock reach the value of the actions behind it
+    sooner [ours]."""
     actor_lr: float = 3e-4
     """Adam learning rate of the actor."""
     critic_lr: float = 1e-3
@@ -187,6 +191,7 @@ class AlgoConfig:
             "depth",
             "num_cells",
             "anneal_frames",
+            "n_steps",
         )
         for name in positive:
             if getattr(self, name) < 1:

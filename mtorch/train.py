@@ -23,6 +23,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.envs.transforms import MultiStepTransform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
@@ -40,6 +41,7 @@ from mtorch.warm_start import clamp_target
 register_configs()
 
 EXPERT = ("agents", "expert_action")  # the hand-set action, target of the cloning term
+STEPS = ("agents", "steps_to_next_obs")  # steps behind an n-step target (read by the TD0 estimator)
 STORED_KEYS = [  # what a transition keeps in the replay buffer
     ("agents", "observation"),
     ("agents", "action"),
@@ -72,6 +74,8 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     stored = STORED_KEYS + ([EXPERT] if cloning else [])
     if algo.critic_state:
         stored += GLOBAL_STATE + [("next", *k) for k in GLOBAL_STATE]
+    if algo.n_steps > 1:
+        stored += [STEPS]
     noise = AdditiveGaussianModule(
         spec=env.full_action_spec_unbatched[env.action_key].to(cfg.device),
         sigma_init=float(algo.sigma_init),
@@ -98,6 +102,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         terminated=("agents", "terminated"),
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
+    loss.value_estimator.set_keys(steps_to_next_obs=STEPS)
     target_update = SoftUpdate(loss, tau=algo.tau)
     optimisers = {
         "actor": torch.optim.Adam(
@@ -114,6 +119,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         sampler=RandomSampler(),
         batch_size=algo.batch_size,
     )
+    to_buffer = _Transitions(buffer, stored, algo, env.reward_key)
 
     # -- resume, or warm start ---------------------------------------------------------------
     counters = {
@@ -136,6 +142,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             opt.load_state_dict(saved["optimisers"][name])
         env.restore(saved["env"])
         buffer.loads(ckpt_dir / "buffer")
+        to_buffer.load_state_dict(saved["n_step_tail"])
         counters, episode_sums, rng_state = saved["counters"], saved["episode_sums"], saved["rng"]
     elif algo.warm_start == "handset":
         from mtorch.warm_start import clone_handset
@@ -145,10 +152,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             env_cfg,
             algo,
             cfg.device,
-            buffer,
             seed=cfg.seed + 7919,
-            stored_keys=stored,
             prepare=_with_agent_done,
+            to_buffer=_Transitions(buffer, stored, algo, env.reward_key),
         )
 
     # -- collector -------------------------------------------------------------------------
@@ -195,7 +201,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             expert_action = expert(data.reshape(-1)).get(EXPERT)
             data.set(EXPERT, expert_action.reshape(data.get(env.action_key).shape))
         stats = _episode_stats(data, episode_sums)
-        buffer.extend(data.select(*stored).reshape(-1))
+        to_buffer(data)
         counters["frames"] += data.numel()
         counters["iterations"] += 1
         noise.step(data.numel())
@@ -258,7 +264,16 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             counters["last_checkpoint"] = counters["frames"]
             clock, counters["wall_time"] = time.perf_counter(), elapsed
             _save_checkpoint(
-                ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer, counters, episode_sums
+                ckpt_dir,
+                cfg,
+                env,
+                actor,
+                loss,
+                noise,
+                optimisers,
+                to_buffer,
+                counters,
+                episode_sums,
             )
         if done:
             break
@@ -278,6 +293,43 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     metrics["train/updates"] = counters["updates"]
     metrics["time/collect_s"], metrics["time/update_s"] = timers["collect"], timers["update"]
     return metrics
+
+
+class _Transitions:
+    """Adds collected ``[num_envs, T]`` batches to the replay buffer as single transitions, each
+    turned into an n-step one by torchrl's ``MultiStepTransform`` when ``algo.n_steps > 1``.
+
+    The transform keeps the last ``n_steps`` frames of each batch to complete them with the next,
+    so a transition enters the buffer ``n_steps`` frames late. Its done flags are gathered with
+    the n-th next observation (``done_keys=[]``), so a transition whose episode ends inside its
+    window does not bootstrap from the terminal observation.
+    """
+
+    def __init__(self, buffer: ReplayBuffer, stored: list, algo, reward_key) -> None:
+        self.buffer, self.stored, self.reward_key = buffer, stored, reward_key
+        self.multi_step = None
+        if algo.n_steps > 1:
+            self.multi_step = MultiStepTransform(
+                algo.n_steps, algo.gamma, reward_keys=[reward_key], done_key="done", done_keys=[]
+            )
+
+    def __call__(self, data: TensorDictBase) -> None:
+        if self.multi_step is not None:
+            data = self.multi_step.inv(data)
+            if data is None:  # not yet n_steps + 1 frames
+                return
+            steps = data.get("steps_to_next_obs")
+            shape = data.get(("next", *self.reward_key)).shape
+            data.set(STEPS, steps.reshape(*steps.shape, 1, 1).expand(shape))
+        self.buffer.extend(data.select(*self.stored).reshape(-1))
+
+    def state_dict(self) -> dict:
+        tail = None if self.multi_step is None else self.multi_step._buffer
+        return {"tail": tail}
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.multi_step is not None:
+            self.multi_step._buffer = state["tail"]
 
 
 def _imitation_loss(actor, batch: TensorDictBase, action_key) -> torch.Tensor:
@@ -367,13 +419,13 @@ def _save_actor(path: Path, actor, cfg: TrainConfig, env_cfg) -> None:
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
-def _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer, counters, sums):
+def _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, to_buffer, counters, sums):
     """Everything a resumed run needs to continue exactly, written atomically: the buffer goes to
     a fresh folder that replaces the old one, then ``last.pt`` that refers to it."""
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     fresh = ckpt_dir / "buffer.tmp"
     shutil.rmtree(fresh, ignore_errors=True)
-    buffer.dumps(fresh)
+    to_buffer.buffer.dumps(fresh)
     old = ckpt_dir / "buffer.old"
     shutil.rmtree(old, ignore_errors=True)
     if (ckpt_dir / "buffer").exists():
@@ -386,6 +438,7 @@ def _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, buffer,
         "noise": noise.state_dict(),
         "optimisers": {name: opt.state_dict() for name, opt in optimisers.items()},
         "env": env.snapshot(),
+        "n_step_tail": to_buffer.state_dict(),
         "counters": dict(counters),
         "episode_sums": sums.clone(),
         "rng": torch.get_rng_state(),

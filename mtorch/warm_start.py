@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import torch
 from torchrl.collectors import Collector
-from torchrl.data import ReplayBuffer
 
 from mtorch.config import AlgoConfig
 from mtorch.envs import TransportConfig, TransportEnv
@@ -32,14 +31,13 @@ def clone_handset(
     env_cfg: TransportConfig,
     algo: AlgoConfig,
     device: str,
-    buffer: ReplayBuffer,
     seed: int,
-    stored_keys: list,
     prepare,
+    to_buffer,
     epochs: int = 20,
 ) -> dict[str, float]:
-    """Roll the hand-set policy for ``algo.warm_start_frames`` frames, add its transitions to
-    ``buffer`` (after ``prepare``), and fit ``actor`` to its actions by mean squared error.
+    """Roll the hand-set policy for ``algo.warm_start_frames`` frames, hand its batches (after
+    ``prepare``) to ``to_buffer``, and fit ``actor`` to its actions by mean squared error.
     Returns the final cloning loss as ``{"warm_start/mse": ...}``."""
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)
     collector = Collector(
@@ -54,7 +52,7 @@ def clone_handset(
     for data in collector:
         data = prepare(data, env)
         data.set(("agents", "expert_action"), data.get(env.action_key))
-        buffer.extend(data.select(*stored_keys).reshape(-1))
+        to_buffer(data)
         observations.append(
             data.get(("agents", "observation")).reshape(
                 -1, *data.get(("agents", "observation")).shape[-2:]

@@ -13,9 +13,13 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+
 from mtorch.config import CONF_DIR, EvalConfig, TrainConfig, register_configs, to_typed
+from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate
-from mtorch.train import train
+from mtorch.modules.scripted import HandsetPolicy
+from mtorch.train import STEPS, STORED_KEYS, _Transitions, _with_agent_done, train
 
 register_configs()
 
@@ -86,15 +90,47 @@ def test_losses_finite_and_metrics_namespaced(tmp_path):
     assert 0.0 <= metrics["eval/SR"] <= 1.0
 
 
-def test_resume_is_exact(tmp_path):
-    train(compose_train([]), tmp_path / "straight")
-    train(compose_train(["algo.total_frames=32"]), tmp_path / "resumed")
-    train(compose_train(["resume=true"]), tmp_path / "resumed")
+@pytest.mark.parametrize("n_steps", [1, 3])
+def test_resume_is_exact(tmp_path, n_steps):
+    extra = [f"algo.n_steps={n_steps}"]
+    train(compose_train(extra), tmp_path / "straight")
+    train(compose_train(extra + ["algo.total_frames=32"]), tmp_path / "resumed")
+    train(compose_train(extra + ["resume=true"]), tmp_path / "resumed")
     straight = actor_params(tmp_path / "straight" / "checkpoints" / "actor.pt")
     resumed = actor_params(tmp_path / "resumed" / "checkpoints" / "actor.pt")
     assert straight.keys() == resumed.keys()
     for key in straight:
         assert torch.equal(straight[key], resumed[key]), key
+
+
+def test_n_step_transitions_sum_rewards_and_stop_at_episode_end():
+    """Each stored transition carries the discounted reward of its next n steps and the
+    observation and done flags n steps ahead, cut at the end of its episode."""
+    n, gamma, steps = 3, 0.9, 12
+    cfg = compose_train(["env.horizon=5", f"algo.n_steps={n}", f"algo.gamma={gamma}"])
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=2, seed=0)
+    rollout = env.rollout(steps, HandsetPolicy(2), break_when_any_done=False)
+    rollout = _with_agent_done(rollout, env)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(100))
+    stored = STORED_KEYS + [STEPS]
+    _Transitions(buffer, stored, cfg.algo, env.reward_key)(rollout.clone())
+    got = buffer[:].reshape(2, steps - n)
+    reward = rollout.get(("next", "agents", "reward"))
+    done = rollout.get(("next", "done")).squeeze(-1)
+    for b in range(2):
+        for t in range(steps - n):
+            window = [t + k for k in range(n)]
+            ends = [s for s in window if done[b, s]]
+            window = window[: window.index(ends[0]) + 1] if ends else window
+            last = window[-1]
+            expected = sum(gamma**k * reward[b, s] for k, s in enumerate(window))
+            assert torch.allclose(got[b, t]["next", "agents", "reward"], expected)
+            assert (got[b, t][STEPS] == len(window)).all()
+            assert torch.equal(
+                got[b, t]["next", "agents", "observation"],
+                rollout[b, last]["next", "agents", "observation"],
+            )
+            assert got[b, t]["next", "agents", "done"].all() == bool(done[b, last])
 
 
 def test_different_seeds_train_differently(tmp_path):

@@ -2,8 +2,7 @@
 # The study's budget: 2e5 episodes x 150 steps = 3e7 frames per run, 100 trials per cell.
 train_overrides:
   - algo.total_frames=30000000
-  - algo.bc_anneal_frames=30000000
-  - algo.anneal_frames=15000000
+  - algo.anneal_frames=30000000
   - eval_every=1000000
   - eval_trials=200
 eval_overrides:

@@ -4,7 +4,6 @@ train_overrides:
   - algo.total_frames=100000
   - algo.warm_start_frames=40000
   - algo.critic_warmup_frames=40000
-  - algo.bc_anneal_frames=100000
   - algo.anneal_frames=100000
   - algo.buffer_size=200000
   - eval_every=50000

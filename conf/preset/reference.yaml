@@ -1,13 +1,12 @@
 # @package _global_
-# The budget of the published results in outputs/reference/: 1.5e6 frames per run (5% of the
-# study's), 200 held-out trials for model selection, 100 trials per evaluation cell.
+# The budget of the published results in outputs/reference/: 6e6 frames per run (20% of the
+# study's), the largest that fits one session of this 2-core machine with the report written
+# (12 runs, 2 at a time: about 1.5 h). 200 held-out trials for model selection, 100 per cell.
 train_overrides:
-  - algo.total_frames=1500000
-  - algo.critic_warmup_frames=300000
-  - algo.bc_anneal_frames=1500000
-  - algo.anneal_frames=1500000
-  - eval_every=250000
+  - algo.total_frames=6000000
+  - algo.anneal_frames=6000000
+  - eval_every=500000
   - eval_trials=200
-  - checkpoint_every=500000
+  - checkpoint_every=1000000
 eval_overrides:
   - trials=100
