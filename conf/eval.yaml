@@ -12,6 +12,7 @@ defaults:
   - method@method_defs.one: one
   - method@method_defs.nearest_one: nearest_one
   - method@method_defs.handset: handset
+  - method@method_defs.eager_handset: eager_handset
   - grid@grids.A: a
   - grid@grids.B: b
   - _self_

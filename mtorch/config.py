@@ -23,7 +23,8 @@ CONF_DIR = str(REPO_DIR / "conf")
 """The repository's ``conf/``."""
 REFERENCE_CHECKPOINTS = str(REPO_DIR / "outputs" / "reference" / "checkpoints")
 """The published actors, ``<method>/seed<k>.pt``."""
-POLICIES = ("learned", "nearest", "one", "nearest_one", "handset")
+POLICIES = ("learned", "nearest", "one", "nearest_one", "handset", "eager_handset")
+EXPERTS = ("handset", "eager_handset")  # scripted priority actions a learned actor can imitate
 
 
 @dataclass
@@ -169,7 +170,9 @@ class AlgoConfig:
     anneal_frames: int = 15_000_000
     """Frames over which the noise std is annealed from sigma_init to sigma_end."""
     warm_start: str = "none"
-    """"none", or "handset": behaviour-clone SPEC §5's hand-set policy before MADDPG."""
+    """"none", or the scripted priority action to behaviour-clone before MADDPG ("handset":
+    SPEC §5's; "eager_handset": ours, see mtorch/modules/scripted.py). The cloning term
+    (bc_weight) imitates the same policy, or "handset" when this is "none"."""
     warm_start_frames: int = 200_000
     """Frames of hand-set rollouts used for the behaviour-cloning warm start."""
     bc_weight: float = 0.0
@@ -212,8 +215,15 @@ class AlgoConfig:
             raise ValueError(f"algo.tau={self.tau!r} must be in (0, 1]")
         if not self.sigma_init >= self.sigma_end >= 0:
             raise ValueError(f"algo.sigma_end={self.sigma_end!r} must be in [0, sigma_init]")
-        if self.warm_start not in ("none", "handset"):
-            raise ValueError(f"algo.warm_start={self.warm_start!r} must be 'none' or 'handset'")
+        if self.warm_start not in ("none", *EXPERTS):
+            raise ValueError(
+                f"algo.warm_start={self.warm_start!r} must be 'none' or one of {EXPERTS}"
+            )
+
+    @property
+    def expert(self) -> str:
+        """The scripted policy that the warm start and the cloning term imitate."""
+        return "handset" if self.warm_start == "none" else self.warm_start
 
     def bc_weight_at(self, frames: int) -> float:
         """The behaviour-cloning weight after ``frames`` frames."""

@@ -28,7 +28,7 @@ from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write_text
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
-ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset"]
+ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset", "eager_handset"]
 
 
 @dataclass
@@ -64,10 +64,16 @@ class ReproduceConfig:
 def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     """Train every method x seed, evaluate every method on both grids, write the report.
 
-    Returns the wall time of each stage (s) and the failed runs with their logs.
+    Returns the wall time of each stage (s) and the failed runs with their logs. Training time
+    adds up over the invocations that share ``output_dir`` (a re-run trains only what is left);
+    evaluation and report are redone each time and timed anew.
     """
     output_dir = Path(output_dir)
     timing: dict[str, float] = {}
+    previous = output_dir / "timing.json"
+    trained_before = (
+        json.loads(previous.read_text())["timing"]["train_s"] if previous.is_file() else 0.0
+    )
 
     start = time.perf_counter()
     runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
@@ -75,7 +81,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
         outcomes = list(pool.map(lambda run: _train(cfg, output_dir / "train", *run), runs))
     failed = [log for ok, log in outcomes if not ok]
     incomplete = {method for (method, _), (ok, _) in zip(runs, outcomes) if not ok}
-    timing["train_s"] = time.perf_counter() - start
+    timing["train_s"] = trained_before + time.perf_counter() - start
 
     start = time.perf_counter()
     # learned methods are evaluated when every seed trained; the others are listed as failed

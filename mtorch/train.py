@@ -35,7 +35,7 @@ from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate_cell
 from mtorch.io import atomic_write
 from mtorch.modules.actor import GLOBAL_STATE, make_actor, make_critic, observation_signature
-from mtorch.modules.scripted import HandsetPolicy
+from mtorch.modules.scripted import SCRIPTED
 from mtorch.warm_start import clamp_target
 
 register_configs()
@@ -85,7 +85,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         device=cfg.device,
     )
     explore = TensorDictSequential(actor, noise)
-    expert = HandsetPolicy(env_cfg.n_neighbours, action_key=EXPERT)  # target of the cloning term
+    expert = SCRIPTED[algo.expert](env_cfg.n_neighbours, action_key=EXPERT)  # the cloning target
 
     # -- loss and target updates -------------------------------------------------------------
     loss = DDPGLoss(
@@ -144,7 +144,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         buffer.loads(ckpt_dir / "buffer")
         to_buffer.load_state_dict(saved["n_step_tail"])
         counters, episode_sums, rng_state = saved["counters"], saved["episode_sums"], saved["rng"]
-    elif algo.warm_start == "handset":
+    elif algo.warm_start != "none":
         from mtorch.warm_start import clone_handset
 
         warm = clone_handset(

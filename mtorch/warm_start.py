@@ -15,7 +15,7 @@ from torchrl.collectors import Collector
 
 from mtorch.config import AlgoConfig
 from mtorch.envs import TransportConfig, TransportEnv
-from mtorch.modules.scripted import HandsetPolicy
+from mtorch.modules.scripted import SCRIPTED
 
 # tanh reaches 0 and 1 only at infinity: aim just inside the bounds
 _TARGET_MARGIN = 0.05
@@ -42,7 +42,7 @@ def clone_handset(
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)
     collector = Collector(
         env,
-        HandsetPolicy(env_cfg.n_neighbours),
+        SCRIPTED[algo.expert](env_cfg.n_neighbours),
         frames_per_batch=algo.frames_per_batch,
         total_frames=algo.warm_start_frames,
         device=device,

@@ -26,8 +26,9 @@ EXPECTED_METHODS = {
     "one": ("one", True, True, True),
     "nearest_one": ("nearest_one", True, True, True),
     "handset": ("handset", True, True, True),
+    "eager_handset": ("eager_handset", True, True, True),
 }
-"""SPEC §3's methods as the flags each YAML should come out with."""
+"""SPEC §3's methods (and the hand-set ones) as the flags each YAML should come out with."""
 
 EXPECTED_GRIDS = {
     "a": [(n, m, 0.5) for n in (3, 6) for m in (4, 6, 8, 10)],

@@ -51,6 +51,7 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
     (broken / "last.pt").write_text("not a checkpoint")
 
     summary = reproduce(cfg, tmp_path)
+    first_train_s = summary["timing"]["train_s"]
     assert summary["failed"] == [str(tmp_path / "train" / "local" / "seed1" / "stdout.log")]
     for method, seed in [("ours", 0), ("ours", 1), ("local", 0)]:
         assert (tmp_path / "train" / method / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
@@ -66,6 +67,7 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
     summary = reproduce(cfg, tmp_path)
     assert summary["failed"] == []
     assert finished.stat().st_mtime_ns == stamp
+    assert summary["timing"]["train_s"] > first_train_s  # the training time adds up
     assert "local" in (tmp_path / "eval" / "results.csv").read_text()
 
     report = tmp_path / "report"

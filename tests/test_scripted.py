@@ -11,6 +11,7 @@ from mtorch.config import MethodConfig
 from mtorch.modules import make_policy
 from mtorch.modules.scripted import (
     SCRIPTED,
+    EagerHandsetPolicy,
     HandsetPolicy,
     NearestOnePolicy,
     NearestPolicy,
@@ -159,6 +160,38 @@ def test_handset_finishes_the_nearest_deadlock(make_env, set_state, run_policy):
     assert history[-1].get(("next", "terminated")).all()
     # communication happened: some robot listened while others sent
     assert any(h.get(("next", "agents", "listens")).any() for h in history)
+
+
+def test_eager_handset_sends_robots_to_their_own_nearest_objects_at_the_start(
+    make_env, set_state, run_policy
+):
+    """Two 1 kg objects, one robot next to each: SPEC §5's action sends both to object 0 (all
+    priorities start at 0), the eager one sends each to its own and pulls less from farther."""
+    env = make_env(n_robots=2, n_objects=2, horizon=5)
+    place = dict(robot_pos=[[3.0, 5.0], [7.5, 5.0]], object_pos=[[3.5, 5.0], [7.0, 5.0]])
+    place["mass"] = [1.0, 1.0]
+    first = run_policy(env, HandsetPolicy(2), set_state(env, **place), 1)[0]
+    assert (first.get(("next", "agents", "selection")) == 0).all()
+    first = run_policy(env, EagerHandsetPolicy(2), set_state(env, **place), 1)[0]
+    assert first.get(("next", "agents", "selection"))[0, :, 0].tolist() == [0, 1]
+    reference = first.get(ACTION)[0, :, :2]  # nearest, second nearest
+    assert (reference[:, 0] < 1.0).all() and (reference[:, 0] > reference[:, 1]).all()
+
+
+def test_eager_handset_finishes_where_equal_pulls_tie_for_ever(make_env, set_state, run_policy):
+    """Three 3 kg objects on a triangle, robot i next to object i on the side towards object
+    i + 1 (0.4, 0.6 and 0.8 m away). Equal references (1, 0.5) would give every object the same
+    mean priority, a consensus that ties exactly, and each robot would wait at its own object for
+    ever; the eager reference falls with distance, which breaks the tie."""
+    env = make_env(n_robots=3, n_objects=3, horizon=200)
+    td = set_state(
+        env,
+        robot_pos=[[4.8, 6.154], [4.301, 4.25], [5.899, 4.943]],
+        object_pos=[[5.0, 6.5], [3.701, 4.25], [6.299, 4.25]],
+        mass=[3.0, 3.0, 3.0],
+    )
+    history = run_policy(env, EagerHandsetPolicy(2), td, env.cfg.horizon)
+    assert history[-1].get(("next", "terminated")).all()
 
 
 @pytest.mark.parametrize("name", sorted(SCRIPTED))

@@ -12,7 +12,6 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
-
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from mtorch.config import CONF_DIR, EvalConfig, TrainConfig, register_configs, to_typed

@@ -1,9 +1,9 @@
 # @package _global_
-# Every learned method x 3 seeds, warm-started from the hand-set policy:
+# Every learned method x 3 seeds with the recipe of the published results (maddpg_bc):
 #   mtorch-train +sweep=train -m
 # Run dirs: outputs/train/<method>/seed<k>/ (mtorch-eval checkpoint_dir=outputs/train reads them).
 defaults:
-  - override /algo: maddpg_handset
+  - override /algo: maddpg_bc
 hydra:
   sweeper:
     params:

@@ -112,15 +112,29 @@ class NearestOnePolicy(TensorDictModuleBase):
 class HandsetPolicy(TensorDictModuleBase):
     """SPEC §5's hand-set priority action: c = (1.0, 0.5, 0, ...) for the nearest objects, α = β = 1,
     and, while the robot's selected object does not move, c equal to its own current priorities
-    (no pull towards c), so a stuck group converges on one object through communication."""
+    (no pull towards c), so a stuck group converges on one object through communication.
+
+    ``eager=True`` [ours] also pulls while the robot has no priority above ``UNSET`` yet (at the
+    start, where SPEC §5's action sends every robot to the lowest-index object), with a reference
+    that falls by ``SLOPE`` per metre of distance. The slope matters: with equal references,
+    robots that pulled towards different objects for the same time reach a consensus with exactly
+    tied priorities, and each keeps selecting its own object forever.
+    """
 
     action_mode = "priority"
+    UNSET = 0.05
+    SLOPE = 0.02  # /m
 
     def __init__(
-        self, n_neighbours: int = 2, generator: torch.Generator | None = None, action_key=ACTION
+        self,
+        n_neighbours: int = 2,
+        generator: torch.Generator | None = None,
+        action_key=ACTION,
+        eager: bool = False,
     ) -> None:
         super().__init__()
         self.n_neighbours = n_neighbours
+        self.eager = eager
         self.in_keys = [
             ROBOT_POS,
             OBJECT_POS,
@@ -134,14 +148,27 @@ class HandsetPolicy(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         k = self.n_neighbours
         delivered = _delivered(td)
-        index, valid = nearest_objects(td.get(ROBOT_POS), td.get(OBJECT_POS), delivered, k)
-        own = td.get(("agents", "phi")).gather(2, index)  # [B, N, K]
+        robots, objects = td.get(ROBOT_POS), td.get(OBJECT_POS)
+        index, valid = nearest_objects(robots, objects, delivered, k)
+        phi = td.get(("agents", "phi"))
+        own = phi.gather(2, index)  # [B, N, K]
         ladder = torch.tensor([1.0, 0.5] + [0.0] * max(k - 2, 0), device=own.device)[:k]
         speed = td.get(("objects", "velocity")).abs().sum(-1)  # [B, M]
-        selected_moves = speed.gather(1, td.get(("agents", "selection")).squeeze(-1)) > 0
-        reference = torch.where(selected_moves.unsqueeze(-1), ladder * valid, own)
+        pull = speed.gather(1, td.get(("agents", "selection")).squeeze(-1)) > 0  # [B, N]
+        if self.eager:
+            distance = (objects.unsqueeze(1) - robots.unsqueeze(2)).norm(dim=-1).gather(2, index)
+            ladder = (ladder - self.SLOPE * distance).clamp_min(0.0)
+            pull = pull | (phi.amax(-1) < self.UNSET)
+        reference = torch.where(pull.unsqueeze(-1), ladder * valid, own)
         gates = torch.ones(*reference.shape[:-1], 2, device=own.device)
         return td.set(self.out_keys[0], torch.cat([reference, gates], -1))
+
+
+class EagerHandsetPolicy(HandsetPolicy):
+    """The hand-set action with ``eager=True`` (see HandsetPolicy)."""
+
+    def __init__(self, n_neighbours: int = 2, generator=None, action_key=ACTION) -> None:
+        super().__init__(n_neighbours, generator, action_key, eager=True)
 
 
 SCRIPTED = {
@@ -149,5 +176,6 @@ SCRIPTED = {
     "one": OnePolicy,
     "nearest_one": NearestOnePolicy,
     "handset": HandsetPolicy,
+    "eager_handset": EagerHandsetPolicy,
 }
 """Scripted policies by the ``policy`` name a method config gives."""
