@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -25,7 +26,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from mtorch.config import CONF_DIR, to_typed
-from mtorch.io import atomic_write_text
+from mtorch.io import atomic_write, atomic_write_text
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
 ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset", "eager_handset"]
@@ -49,6 +50,10 @@ class ReproduceConfig:
     """Further overrides of the evaluation (e.g. trials=20)."""
     jobs: int = 2
     """Training runs at a time; each uses one thread, so at most the number of cores."""
+    publish: str | None = None
+    """A folder to copy the results into once the report is written (``outputs/reference`` for
+    the published ones): the report, each run's selected actor as ``checkpoints/<method>/
+    seed<k>.pt`` (what mtorch-eval reads by default), the resolved configs and timing.json."""
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in LEARNED]
@@ -112,7 +117,28 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
 
     summary = {"timing": timing, "failed": [str(p) for p in failed]}
     atomic_write_text(output_dir / "timing.json", json.dumps(summary, indent=2) + "\n")
+    if cfg.publish and eval_ok and not failed:
+        publish(output_dir, Path(cfg.publish), runs)
     return summary
+
+
+def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
+    """Copy a finished reproduction in ``output_dir`` into ``dest`` (see ``publish``)."""
+    copies = {output_dir / "timing.json": dest / "timing.json"}
+    for path in (output_dir / "report").rglob("*"):
+        if path.is_file():
+            copies[path] = dest / path.relative_to(output_dir / "report")
+    for name, source in [("eval.yaml", "eval"), ("reproduce.yaml", ".")]:
+        copies[output_dir / source / ".hydra" / "config.yaml"] = dest / "configs" / name
+    for method, seed in runs:
+        run = output_dir / "train" / method / f"seed{seed}"
+        copies[run / "checkpoints" / "best.pt"] = dest / "checkpoints" / method / f"seed{seed}.pt"
+        copies[run / ".hydra" / "config.yaml"] = (
+            dest / "configs" / "train" / method / f"seed{seed}.yaml"
+        )
+    for source, target in copies.items():
+        if source.is_file():
+            atomic_write(target, lambda tmp, source=source: shutil.copyfile(source, tmp))
 
 
 def _train(cfg: ReproduceConfig, root: Path, method: str, seed: int) -> tuple[bool, Path]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -64,7 +65,8 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
     (broken / "last.pt").unlink()
     finished = tmp_path / "train" / "ours" / "seed0" / "checkpoints" / "actor.pt"
     stamp = finished.stat().st_mtime_ns
-    summary = reproduce(cfg, tmp_path)
+    published = tmp_path / "published"
+    summary = reproduce(dataclasses.replace(cfg, publish=str(published)), tmp_path)
     assert summary["failed"] == []
     assert finished.stat().st_mtime_ns == stamp
     assert summary["timing"]["train_s"] > first_train_s  # the training time adds up
@@ -75,6 +77,15 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
         assert (report / name).is_file(), name
     assert (report / "figures" / "training_curves.png").stat().st_size > 10_000
     assert (report / "figures" / "trajectories.png").is_file()
+    assert (report / "training_curves.csv").is_file()
+    for name in ("timing.json", "grid_a.md", "training_curves.csv", "figures/sr_tt_vs_m.png"):
+        assert (published / name).is_file(), name
+    for method, seed in [("ours", 0), ("ours", 1), ("local", 0), ("local", 1)]:
+        actor = published / "checkpoints" / method / f"seed{seed}.pt"
+        assert (
+            actor.is_file()
+            and (published / "configs" / "train" / method / f"seed{seed}.yaml").is_file()
+        )
     tex = (report / "tables.tex").read_text()
     assert tex.count("\\begin{tabular}") == tex.count("\\end{tabular}") >= 2
 

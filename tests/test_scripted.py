@@ -168,7 +168,7 @@ def test_eager_handset_sends_robots_to_their_own_nearest_objects_at_the_start(
     """Two 1 kg objects, one robot next to each: SPEC §5's action sends both to object 0 (all
     priorities start at 0), the eager one sends each to its own and pulls less from farther."""
     env = make_env(n_robots=2, n_objects=2, horizon=5)
-    place = dict(robot_pos=[[3.0, 5.0], [7.5, 5.0]], object_pos=[[3.5, 5.0], [7.0, 5.0]])
+    place = {"robot_pos": [[3.0, 5.0], [7.5, 5.0]], "object_pos": [[3.5, 5.0], [7.0, 5.0]]}
     place["mass"] = [1.0, 1.0]
     first = run_policy(env, HandsetPolicy(2), set_state(env, **place), 1)[0]
     assert (first.get(("next", "agents", "selection")) == 0).all()

@@ -360,7 +360,8 @@ def write_report(
     Tables: ``results.csv|md|tex`` (tidy, :func:`~mtorch.eval.tables.write_results`),
     ``aggregate.csv|md`` (:func:`aggregate`), the study tables (:func:`write_tables`). Figures under
     ``figures/`` as PNG and PDF: SR and TT against M (grid A) and against P (grid B) when those
-    grids are in ``results``; training curves when ``curves`` (tidy, from
+    grids are in ``results``; training curves, with ``training_curves.csv`` and the final returns
+    ``training_returns.csv|md``, when ``curves`` (tidy, from
     :func:`~mtorch.eval.training.read_curves`) is given; trajectories and priorities when
     ``episode`` (from :func:`~mtorch.eval.figures.record_episode`) is given.
     """
@@ -381,7 +382,28 @@ def write_report(
     if "B" in grids:
         paths += figures.sr_tt_vs_p(agg, fig_dir)
     if curves is not None and len(curves):
+        paths.append(
+            atomic_write(
+                out_dir / "training_curves.csv", lambda tmp: curves.to_csv(tmp, index=False)
+            )
+        )
         paths += figures.training_curves(curves, fig_dir)
+    if curves is not None and {"train/R1", "train/R2"} <= set(curves["metric"]):
+        from mtorch.eval.training import final_returns
+
+        returns = final_returns(curves)
+        paths.append(
+            atomic_write(
+                out_dir / "training_returns.csv",
+                lambda tmp: returns.to_csv(tmp, index=False, float_format="%.4g"),
+            )
+        )
+        paths.append(
+            atomic_write_text(
+                out_dir / "training_returns.md",
+                returns.to_markdown(index=False, floatfmt=".2f") + "\n",
+            )
+        )
     if episode is not None:
         paths += figures.trajectories(episode, fig_dir)
         paths += figures.priorities(episode, fig_dir)

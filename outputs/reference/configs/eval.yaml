@@ -74,6 +74,12 @@ method_defs:
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
+  eager_handset:
+    policy: eager_handset
+    global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
 methods:
 - ours
 - local
@@ -83,6 +89,7 @@ methods:
 - one
 - nearest_one
 - handset
+- eager_handset
 grids:
   A:
     n_robots:
@@ -112,7 +119,7 @@ train_seeds:
 - 0
 - 1
 - 2
-checkpoint_dir: /work/main/outputs/reproduce/reference_bc/train
+checkpoint_dir: /work/run5/outputs/reproduce/reference/train
 device: cpu
 threads: 1
 jobs: 2

@@ -9,11 +9,11 @@ seeds:
 - 2
 algo: maddpg_bc
 train_overrides:
-- algo.total_frames=1500000
-- algo.anneal_frames=1500000
-- eval_every=250000
+- algo.total_frames=12000000
+- algo.anneal_frames=12000000
+- eval_every=1000000
 - eval_trials=200
-- checkpoint_every=500000
+- checkpoint_every=2000000
 eval_methods:
 - ours
 - local
@@ -23,6 +23,7 @@ eval_methods:
 - one
 - nearest_one
 - handset
+- eager_handset
 eval_overrides:
 - trials=100
 jobs: 2

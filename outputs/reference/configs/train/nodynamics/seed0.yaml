@@ -34,12 +34,13 @@ method:
 algo:
   num_envs: 256
   collect_steps: 16
-  total_frames: 1500000
+  total_frames: 12000000
   init_random_frames: 0
   buffer_size: 1000000
   batch_size: 1024
   updates_per_batch: 4
   gamma: 0.99
+  n_steps: 1
   actor_lr: 0.0001
   critic_lr: 0.001
   tau: 0.005
@@ -49,7 +50,7 @@ algo:
   critic_state: false
   sigma_init: 0.1
   sigma_end: 0.02
-  anneal_frames: 1500000
+  anneal_frames: 12000000
   warm_start: handset
   warm_start_frames: 200000
   bc_weight: 5.0
@@ -58,11 +59,11 @@ algo:
 seed: 0
 device: cpu
 logger: csv
-eval_every: 250000
+eval_every: 1000000
 eval_trials: 200
 eval_horizon: 600
 eval_seed: 1000003
-checkpoint_every: 500000
+checkpoint_every: 2000000
 resume: true
 progress: false
 threads: 1
