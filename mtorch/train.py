@@ -154,6 +154,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             cfg.device,
             seed=cfg.seed + 7919,
             prepare=_with_agent_done,
+            # its own n-step tail: the clone's rollouts are another stream than the collector's
             to_buffer=_Transitions(buffer, stored, algo, env.reward_key),
         )
 

@@ -16,6 +16,7 @@ import pandas as pd
 
 from mtorch.eval import figures
 from mtorch.eval.tables import write_results
+from mtorch.eval.training import final_returns
 from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
@@ -389,8 +390,6 @@ def write_report(
         )
         paths += figures.training_curves(curves, fig_dir)
     if curves is not None and {"train/R1", "train/R2"} <= set(curves["metric"]):
-        from mtorch.eval.training import final_returns
-
         returns = final_returns(curves)
         paths.append(
             atomic_write(

@@ -24,7 +24,7 @@ def make_policy(
     """The policy that acts for ``method`` in an env configured by ``env_cfg``."""
     if method.policy == "nearest_one":
         return SCRIPTED["nearest_one"](method.stuck_threshold, generator=generator)
-    if method.policy in ("handset", "eager_handset"):
+    if method.policy in SCRIPTED and SCRIPTED[method.policy].action_mode == "priority":
         return SCRIPTED[method.policy](env_cfg.n_neighbours, generator=generator)
     if method.policy in SCRIPTED:
         return SCRIPTED[method.policy](generator=generator)

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from mtorch.envs.transport import nearest_objects
+from mtorch.envs.transport import nearest_objects, squared_distances
 
 ACTION = ("agents", "action")
 ROBOT_POS = ("agents", "position")
@@ -114,7 +114,7 @@ class HandsetPolicy(TensorDictModuleBase):
     and, while the robot's selected object does not move, c equal to its own current priorities
     (no pull towards c), so a stuck group converges on one object through communication.
 
-    ``eager=True`` [ours] also pulls while the robot has no priority above ``UNSET`` yet (at the
+    ``eager`` [ours] (EagerHandsetPolicy) also pulls while the robot has no priority above ``UNSET`` yet (at the
     start, where SPEC §5's action sends every robot to the lowest-index object), with a reference
     that falls by ``SLOPE`` per metre of distance. The slope matters: with equal references,
     robots that pulled towards different objects for the same time reach a consensus with exactly
@@ -122,19 +122,15 @@ class HandsetPolicy(TensorDictModuleBase):
     """
 
     action_mode = "priority"
+    eager = False
     UNSET = 0.05
     SLOPE = 0.02  # /m
 
     def __init__(
-        self,
-        n_neighbours: int = 2,
-        generator: torch.Generator | None = None,
-        action_key=ACTION,
-        eager: bool = False,
+        self, n_neighbours: int = 2, generator: torch.Generator | None = None, action_key=ACTION
     ) -> None:
         super().__init__()
         self.n_neighbours = n_neighbours
-        self.eager = eager
         self.in_keys = [
             ROBOT_POS,
             OBJECT_POS,
@@ -156,7 +152,7 @@ class HandsetPolicy(TensorDictModuleBase):
         speed = td.get(("objects", "velocity")).abs().sum(-1)  # [B, M]
         pull = speed.gather(1, td.get(("agents", "selection")).squeeze(-1)) > 0  # [B, N]
         if self.eager:
-            distance = (objects.unsqueeze(1) - robots.unsqueeze(2)).norm(dim=-1).gather(2, index)
+            distance = squared_distances(robots, objects).gather(2, index).sqrt()
             ladder = (ladder - self.SLOPE * distance).clamp_min(0.0)
             pull = pull | (phi.amax(-1) < self.UNSET)
         reference = torch.where(pull.unsqueeze(-1), ladder * valid, own)
@@ -165,10 +161,9 @@ class HandsetPolicy(TensorDictModuleBase):
 
 
 class EagerHandsetPolicy(HandsetPolicy):
-    """The hand-set action with ``eager=True`` (see HandsetPolicy)."""
+    """The hand-set action, eager (see HandsetPolicy)."""
 
-    def __init__(self, n_neighbours: int = 2, generator=None, action_key=ACTION) -> None:
-        super().__init__(n_neighbours, generator, action_key, eager=True)
+    eager = True
 
 
 SCRIPTED = {
