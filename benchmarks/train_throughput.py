@@ -25,7 +25,9 @@ TARGET_MINUTES = 30.0
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=400_000, help="frames to run")
-    parser.add_argument("--method", default="ours", choices=["ours", "local", "nocom", "nodynamics"])
+    parser.add_argument(
+        "--method", default="ours", choices=["ours", "local", "nocom", "nodynamics"]
+    )
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

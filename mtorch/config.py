@@ -160,6 +160,11 @@ class AlgoConfig:
     """Hidden layers, actor and critic."""
     num_cells: int = 64
     """Units per hidden layer."""
+    action_margin: float = 0.0
+    """The actor's tanh maps to [−m, 1 + m] and the env clips the action to [0, 1] [ours]. With
+    m = 0.05 the bounds themselves (a zero reference, a copied priority of 0) are reached at a
+    finite output, so a cloned expert's exact 0s can be imitated (docs/training.md); 0 is SPEC
+    §2's [0, 1], the mapping of the published actors."""
     critic_state: bool = False
     """The centralised critic also sees the env state (all priorities, object positions,
     velocities, delivery flags and masses) besides o_1..o_N and a_1..a_N [ours]."""
@@ -209,6 +214,8 @@ class AlgoConfig:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
+        if not 0 <= self.action_margin <= 1:
+            raise ValueError(f"algo.action_margin={self.action_margin!r} must be in [0, 1]")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"algo.gamma={self.gamma!r} must be in [0, 1]")
         if not 0 < self.tau <= 1:

@@ -68,7 +68,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=cfg.device, seed=cfg.seed)
 
     # -- modules ---------------------------------------------------------------------------
-    actor = make_actor(env, algo.depth, algo.num_cells).to(cfg.device)
+    actor = make_actor(env, algo.depth, algo.num_cells, algo.action_margin).to(cfg.device)
     critic = make_critic(env, algo.depth, algo.num_cells, algo.critic_state).to(cfg.device)
     cloning = algo.bc_weight > 0  # the replayed hand-set action is needed only then
     stored = STORED_KEYS + ([EXPERT] if cloning else [])
@@ -215,7 +215,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
                 actor_loss = losses["loss_actor"]
                 bc_weight = algo.bc_weight_at(counters["frames"])
                 if bc_weight > 0:
-                    imitation = _imitation_loss(actor, batch, env.action_key)
+                    imitation = _imitation_loss(actor, batch, env.action_key, algo.action_margin)
                     actor_loss = actor_loss + bc_weight * imitation
                     metrics["train/loss_bc"] = imitation.item()
                 # while the critic warms up (after a warm start) only the critic learns
@@ -333,11 +333,12 @@ class _Transitions:
             self.multi_step._buffer = state["tail"]
 
 
-def _imitation_loss(actor, batch: TensorDictBase, action_key) -> torch.Tensor:
-    """Mean squared distance of the actor's action to the hand-set action (inside the bounds
-    that tanh can reach)."""
+def _imitation_loss(actor, batch: TensorDictBase, action_key, action_margin) -> torch.Tensor:
+    """Mean squared distance of the actor's action to the hand-set action (inside the range that
+    tanh can reach)."""
     predicted = actor(batch.select(("agents", "observation"))).get(action_key)
-    return torch.nn.functional.mse_loss(predicted, clamp_target(batch.get(EXPERT)))
+    target = clamp_target(batch.get(EXPERT), action_margin)
+    return torch.nn.functional.mse_loss(predicted, target)
 
 
 def _keep_best(evaluation: dict, counters: dict, path: Path, actor, cfg, env_cfg) -> None:
@@ -410,7 +411,11 @@ def _actor_payload(actor, cfg: TrainConfig, env_cfg) -> dict:
     return {
         "actor": actor.state_dict(),
         "signature": observation_signature(env_cfg),
-        "architecture": {"depth": cfg.algo.depth, "num_cells": cfg.algo.num_cells},
+        "architecture": {
+            "depth": cfg.algo.depth,
+            "num_cells": cfg.algo.num_cells,
+            "action_margin": cfg.algo.action_margin,
+        },
         "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
     }
 

@@ -17,13 +17,15 @@ from mtorch.config import AlgoConfig
 from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.modules.scripted import SCRIPTED
 
-# tanh reaches 0 and 1 only at infinity: aim just inside the bounds
+# tanh reaches the ends of the actor's range only at infinity: aim just inside them
 _TARGET_MARGIN = 0.05
 
 
-def clamp_target(action: torch.Tensor) -> torch.Tensor:
-    """A hand-set action moved just inside [0, 1], where a tanh-mapped actor can reach it."""
-    return action.clamp(_TARGET_MARGIN, 1 - _TARGET_MARGIN)
+def clamp_target(action: torch.Tensor, action_margin: float) -> torch.Tensor:
+    """A hand-set action moved just inside the range [−m, 1 + m] of an actor with
+    ``action_margin`` m, where its tanh can reach it; with m ≥ 0.05 the action is unchanged."""
+    inside = max(_TARGET_MARGIN - action_margin, 0.0)
+    return action.clamp(inside, 1 - inside)
 
 
 def clone_handset(
@@ -61,7 +63,7 @@ def clone_handset(
         actions.append(data.get(env.action_key).reshape(-1, *data.get(env.action_key).shape[-2:]))
     collector.shutdown()
     obs = torch.cat(observations)  # [F, N, obs_dim]
-    target = clamp_target(torch.cat(actions))  # [F, N, K + 2]
+    target = clamp_target(torch.cat(actions), algo.action_margin)  # [F, N, K + 2]
 
     params = [p for p in actor.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(params, lr=1e-3)

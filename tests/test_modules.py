@@ -31,6 +31,22 @@ def test_sizes_come_from_the_specs():
         assert q.shape == (5, cfg.n_robots, 1)
 
 
+def test_action_margin_lets_the_actor_reach_the_bounds():
+    """With a margin the tanh maps past [0, 1], so that 0 and 1 themselves are reached at a finite
+    output (the env clips); without one they are only approached."""
+    env = TransportEnv(CFG, num_envs=2)
+    for margin in (0.0, 0.05):
+        actor = make_actor(env, depth=1, num_cells=4, action_margin=margin)
+        *_, weight, bias = actor.parameters()  # the output layer
+        with torch.no_grad():
+            weight.zero_()
+            for value in (-3.0, 3.0):  # tanh(±3) = ±0.995
+                bias.fill_(value)
+                action = actor(env.reset()).get(env.action_key)
+                beyond = (action < 0) if value < 0 else (action > 1)
+                assert beyond.all() if margin else not beyond.any()
+
+
 def test_actor_is_decentralised_and_shared():
     env = TransportEnv(dataclasses.replace(CFG, n_robots=6, n_neighbours=1), num_envs=4)
     actor = make_actor(env, depth=2, num_cells=16)
@@ -63,7 +79,7 @@ def test_critic_is_centralised():
 
 def test_checkpoint_round_trip_and_any_n(tmp_path):
     env = TransportEnv(CFG, num_envs=3)
-    actor = make_actor(env, depth=4, num_cells=64)
+    actor = make_actor(env, depth=4, num_cells=64, action_margin=TrainConfig().algo.action_margin)
     with torch.no_grad():  # make the weights differ from any fresh init
         for p in actor.parameters():
             p.add_(0.01 * torch.randn_like(p))

@@ -179,19 +179,49 @@ def test_eager_handset_sends_robots_to_their_own_nearest_objects_at_the_start(
 
 
 def test_eager_handset_finishes_where_equal_pulls_tie_for_ever(make_env, set_state, run_policy):
-    """Three 3 kg objects on a triangle, robot i next to object i on the side towards object
-    i + 1 (0.4, 0.6 and 0.8 m away). Equal references (1, 0.5) would give every object the same
-    mean priority, a consensus that ties exactly, and each robot would wait at its own object for
-    ever; the eager reference falls with distance, which breaks the tie."""
+    """Three 3 kg objects on a triangle, robot i already at object i (0.21, 0.25 and 0.29 m from
+    it, on the side towards object i + 1). Each pulls towards its own object for the first step,
+    then all listen. Equal references would give every object the same mean priority, a consensus
+    that ties exactly, and each robot would wait at its own object for ever; the eager reference
+    falls with distance, which breaks the tie."""
     env = make_env(n_robots=3, n_objects=3, horizon=200)
-    td = set_state(
-        env,
-        robot_pos=[[4.8, 6.154], [4.301, 4.25], [5.899, 4.943]],
-        object_pos=[[5.0, 6.5], [3.701, 4.25], [6.299, 4.25]],
-        mass=[3.0, 3.0, 3.0],
-    )
+    objects = torch.tensor([[5.0, 6.5], [3.701, 4.25], [6.299, 4.25]])
+    toward = objects.roll(-1, 0) - objects
+    gaps = torch.tensor([[0.21], [0.25], [0.29]])
+    robots = objects + gaps * toward / toward.norm(dim=-1, keepdim=True)
+    td = set_state(env, robot_pos=robots, object_pos=objects, mass=[3.0, 3.0, 3.0])
     history = run_policy(env, EagerHandsetPolicy(2), td, env.cfg.horizon)
     assert history[-1].get(("next", "terminated")).all()
+
+
+def test_eager_handset_listens_only_at_its_object(make_env, set_state):
+    """Robot 0 stands at an object, robot 1 walks to another: both send, only robot 0 listens, and
+    neither pulls (both copy their own priorities)."""
+    env = make_env(n_robots=2, n_objects=2, horizon=5)
+    td = set_state(
+        env,
+        robot_pos=[[3.0, 5.0], [6.0, 5.0]],
+        object_pos=[[3.2, 5.0], [7.0, 5.0]],
+        phi=[[[0.4, 0.3], [0.2, 0.5]]],
+    )
+    action = EagerHandsetPolicy(2)(td).get(ACTION)[0]  # per robot: c (nearest first), α, β
+    assert action[:, 2:].tolist() == [[1.0, 1.0], [1.0, 0.0]]
+    assert torch.allclose(action[:, :2], torch.tensor([[0.4, 0.3], [0.5, 0.2]]))
+
+
+def test_eager_handset_reads_only_the_robots_own_objects(make_env, set_state):
+    """What the robot does not observe (its priority of an object beyond its K nearest) does not
+    change its action, so a learned actor can imitate it from o_i alone."""
+    env = make_env(n_robots=2, n_objects=3, horizon=5)
+    place = {
+        "robot_pos": [[3.0, 5.0], [7.0, 5.0]],
+        "object_pos": [[3.5, 5.0], [4.0, 5.0], [8.0, 5.0]],
+    }
+    phi = torch.tensor([[[0.01, 0.02, 0.0], [0.0, 0.0, 0.4]]])  # robot 0 has set none yet
+    policy = EagerHandsetPolicy(2)
+    action = policy(set_state(env, phi=phi, **place)).get(ACTION)
+    phi[0, 0, 2] = 0.9  # robot 0's third object
+    assert torch.equal(policy(set_state(env, phi=phi, **place)).get(ACTION)[0, 0], action[0, 0])
 
 
 @pytest.mark.parametrize("name", sorted(SCRIPTED))

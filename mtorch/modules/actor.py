@@ -45,9 +45,12 @@ class ObservationScale(nn.Module):
         return (obs - self.shift) * self.scale
 
 
-def make_actor(env: EnvBase, depth: int = 4, num_cells: int = 64) -> ProbabilisticActor:
-    """π(o_i) → a_i = (c, α, β) in [0, 1]: a shared MultiAgentMLP, tanh mapped to the action
-    bounds (TorchRL's TanhDelta). Sizes come from the env's specs."""
+def make_actor(
+    env: EnvBase, depth: int = 4, num_cells: int = 64, action_margin: float = 0.0
+) -> ProbabilisticActor:
+    """π(o_i) → a_i = (c, α, β): a shared MultiAgentMLP, tanh mapped to the action bounds [0, 1]
+    widened by ``action_margin`` on each side (TorchRL's TanhDelta); the env clips to [0, 1].
+    Sizes come from the env's specs."""
     cfg: TransportConfig = env.cfg
     obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
     action_spec = env.full_action_spec_unbatched[env.action_key]
@@ -70,7 +73,10 @@ def make_actor(env: EnvBase, depth: int = 4, num_cells: int = 64) -> Probabilist
         out_keys=[env.action_key],
         spec=action_spec,
         distribution_class=TanhDelta,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        distribution_kwargs={
+            "low": action_spec.space.low - action_margin,
+            "high": action_spec.space.high + action_margin,
+        },
         return_log_prob=False,
     )
 
@@ -175,7 +181,7 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     saved = torch.load(path, map_location=device, weights_only=False)
     check_signature(saved["signature"], env_cfg, path)
     env = TransportEnv(env_cfg, num_envs=1, device=device)
-    arch = saved.get("architecture", {})
+    arch = {"action_margin": 0.0, **saved.get("architecture", {})}  # older ones: no margin
     actor = make_actor(env, **arch).to(device)
     actor.load_state_dict(saved["actor"])
     return actor.eval()

@@ -112,19 +112,9 @@ class NearestOnePolicy(TensorDictModuleBase):
 class HandsetPolicy(TensorDictModuleBase):
     """SPEC §5's hand-set priority action: c = (1.0, 0.5, 0, ...) for the nearest objects, α = β = 1,
     and, while the robot's selected object does not move, c equal to its own current priorities
-    (no pull towards c), so a stuck group converges on one object through communication.
-
-    ``eager`` [ours] (EagerHandsetPolicy) also pulls while the robot has no priority above ``UNSET`` yet (at the
-    start, where SPEC §5's action sends every robot to the lowest-index object), with a reference
-    that falls by ``SLOPE`` per metre of distance. The slope matters: with equal references,
-    robots that pulled towards different objects for the same time reach a consensus with exactly
-    tied priorities, and each keeps selecting its own object forever.
-    """
+    (no pull towards c), so a stuck group converges on one object through communication."""
 
     action_mode = "priority"
-    eager = False
-    UNSET = 0.05
-    SLOPE = 0.02  # /m
 
     def __init__(
         self, n_neighbours: int = 2, generator: torch.Generator | None = None, action_key=ACTION
@@ -143,27 +133,53 @@ class HandsetPolicy(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         k = self.n_neighbours
-        delivered = _delivered(td)
-        robots, objects = td.get(ROBOT_POS), td.get(OBJECT_POS)
-        index, valid = nearest_objects(robots, objects, delivered, k)
-        phi = td.get(("agents", "phi"))
-        own = phi.gather(2, index)  # [B, N, K]
+        index, valid = nearest_objects(td.get(ROBOT_POS), td.get(OBJECT_POS), _delivered(td), k)
+        own = td.get(("agents", "phi")).gather(2, index)  # [B, N, K]
         ladder = torch.tensor([1.0, 0.5] + [0.0] * max(k - 2, 0), device=own.device)[:k]
         speed = td.get(("objects", "velocity")).abs().sum(-1)  # [B, M]
         pull = speed.gather(1, td.get(("agents", "selection")).squeeze(-1)) > 0  # [B, N]
-        if self.eager:
-            distance = squared_distances(robots, objects).gather(2, index).sqrt()
-            ladder = (ladder - self.SLOPE * distance).clamp_min(0.0)
-            pull = pull | (phi.amax(-1) < self.UNSET)
         reference = torch.where(pull.unsqueeze(-1), ladder * valid, own)
         gates = torch.ones(*reference.shape[:-1], 2, device=own.device)
         return td.set(self.out_keys[0], torch.cat([reference, gates], -1))
 
 
 class EagerHandsetPolicy(HandsetPolicy):
-    """The hand-set action, eager (see HandsetPolicy)."""
+    """[ours] A faster hand-set priority action that reads only what the robot's observation o_i
+    holds (its K nearest objects: own priorities, distances, velocities), so that the learned
+    actor can imitate it from o_i alone:
 
-    eager = True
+    - it pulls, c = (1 − SLOPE·d₁, 0, ...), while it carries its nearest object (within ``AT`` of
+      it, and the object moves) and while none of its K priorities is above ``UNSET`` yet (at the
+      start, where SPEC §5's action sends every robot to object 0);
+      otherwise c is its own priorities (no pull);
+    - it always sends, and listens only while it stands at its nearest object (not while walking,
+      so a robot on its way keeps the object it chose).
+
+    The slope matters: with equal references, robots that pulled towards different objects for
+    the same time reach a consensus with exactly tied priorities, and each keeps selecting its
+    own object for ever.
+    """
+
+    UNSET = 0.05
+    SLOPE = 0.02  # /m
+    AT = 0.3  # m: the contact radius (0.2 m) and a margin
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        k = self.n_neighbours
+        robots, objects = td.get(ROBOT_POS), td.get(OBJECT_POS)
+        index, valid = nearest_objects(robots, objects, _delivered(td), k)
+        own = td.get(("agents", "phi")).gather(2, index)  # [B, N, K]
+        nearest, valid = index[..., 0], valid[..., 0]  # [B, N]
+        distance = squared_distances(robots, objects).gather(2, index[..., :1]).sqrt()[..., 0]
+        speed = td.get(("objects", "velocity")).abs().sum(-1)  # [B, M]
+        at = (distance < self.AT) & valid
+        pull = (at & (speed.gather(1, nearest) > 0)) | (own.amax(-1) < self.UNSET)
+        pulled = torch.zeros_like(own)  # pull the nearest object only
+        pulled[..., 0] = (1.0 - self.SLOPE * distance).clamp_min(0.0) * valid
+        reference = torch.where(pull.unsqueeze(-1), pulled, own)
+        alpha = torch.ones_like(distance)
+        beta = at.to(alpha.dtype)
+        return td.set(self.out_keys[0], torch.stack([*reference.unbind(-1), alpha, beta], -1))
 
 
 SCRIPTED = {

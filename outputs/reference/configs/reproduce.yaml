@@ -27,3 +27,4 @@ eval_methods:
 eval_overrides:
 - trials=100
 jobs: 2
+publish: outputs/reference
