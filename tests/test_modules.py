@@ -79,12 +79,14 @@ def test_critic_is_centralised():
 
 def test_checkpoint_round_trip_and_any_n(tmp_path):
     env = TransportEnv(CFG, num_envs=3)
-    actor = make_actor(env, depth=4, num_cells=64, action_margin=TrainConfig().algo.action_margin)
+    cfg = TrainConfig()
+    cfg = dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo, action_margin=0.05))
+    actor = make_actor(env, depth=4, num_cells=64, action_margin=0.05)
     with torch.no_grad():  # make the weights differ from any fresh init
         for p in actor.parameters():
             p.add_(0.01 * torch.randn_like(p))
     path = tmp_path / "actor.pt"
-    _save_actor(path, actor, TrainConfig(), CFG)
+    _save_actor(path, actor, cfg, CFG)
     loaded = load_actor(path, CFG)
     td = env.reset()
     assert torch.equal(

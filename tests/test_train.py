@@ -157,6 +157,7 @@ def test_bad_algo_key_fails(override):
     [
         ("algo.gamma=1.5", "algo.gamma=1.5"),
         ("algo.batch_size=0", "algo.batch_size=0"),
+        ("algo.action_margin=-0.1", "algo.action_margin=-0.1"),
         ("method=nearest", "only learned methods train"),
     ],
 )
@@ -198,10 +199,12 @@ def test_eval_without_checkpoint_names_the_path(tmp_path, compose_eval):
         evaluate(to_typed(compose_eval(overrides), EvalConfig))
 
 
-def test_warm_start_and_cloning_term_run(tmp_path):
+@pytest.mark.parametrize("expert,margin", [("handset", 0.0), ("eager_handset", 0.05)])
+def test_warm_start_and_cloning_term_run(tmp_path, expert, margin):
     cfg = compose_train(
         [
-            "algo.warm_start=handset",
+            f"algo.warm_start={expert}",
+            f"algo.action_margin={margin}",
             "algo.warm_start_frames=32",
             "algo.bc_weight=1.0",
             "algo.bc_anneal_frames=64",
@@ -209,6 +212,8 @@ def test_warm_start_and_cloning_term_run(tmp_path):
     )
     metrics = train(cfg, tmp_path)
     assert math.isfinite(metrics["warm_start/mse"]) and math.isfinite(metrics["train/loss_bc"])
+    saved = torch.load(tmp_path / "checkpoints" / "actor.pt", weights_only=False)
+    assert saved["architecture"]["action_margin"] == margin  # load_actor rebuilds the same range
     nocom = dataclasses.replace(
         cfg, method=dataclasses.replace(cfg.method, global_comm=False, observe_priorities=False)
     )
