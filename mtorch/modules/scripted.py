@@ -164,6 +164,10 @@ class EagerHandsetPolicy(HandsetPolicy):
     SLOPE = 0.02  # /m
     AT = 0.3  # m: the contact radius (0.2 m) and a margin
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.in_keys = [k for k in self.in_keys if k != ("agents", "selection")]  # not in o_i
+
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         k = self.n_neighbours
         robots, objects = td.get(ROBOT_POS), td.get(OBJECT_POS)
