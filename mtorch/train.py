@@ -145,9 +145,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         to_buffer.load_state_dict(saved["n_step_tail"])
         counters, episode_sums, rng_state = saved["counters"], saved["episode_sums"], saved["rng"]
     elif algo.warm_start != "none":
-        from mtorch.warm_start import clone_handset
+        from mtorch.warm_start import clone_expert
 
-        warm = clone_handset(
+        warm = clone_expert(
             actor,
             env_cfg,
             algo,

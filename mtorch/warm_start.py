@@ -1,4 +1,4 @@
-"""Warm start of the learned actor by behaviour cloning SPEC §5's hand-set policy.
+"""Warm start of the learned actor by behaviour cloning a hand-set policy (``algo.warm_start``).
 
 The hand-set action already solves every cell of both grids, so it is a sanity floor for the
 learned policy and a starting point that spares MADDPG the search for the mechanism. Its
@@ -28,7 +28,7 @@ def clamp_target(action: torch.Tensor, action_margin: float) -> torch.Tensor:
     return action.clamp(inside, 1 - inside)
 
 
-def clone_handset(
+def clone_expert(
     actor,
     env_cfg: TransportConfig,
     algo: AlgoConfig,
@@ -38,7 +38,7 @@ def clone_handset(
     to_buffer,
     epochs: int = 20,
 ) -> dict[str, float]:
-    """Roll the hand-set policy for ``algo.warm_start_frames`` frames, hand its batches (after
+    """Roll the hand-set policy ``algo.expert`` for ``algo.warm_start_frames`` frames, hand its batches (after
     ``prepare``) to ``to_buffer``, and fit ``actor`` to its actions by mean squared error.
     Returns the final cloning loss as ``{"warm_start/mse": ...}``."""
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)

@@ -1,4 +1,4 @@
-# The hand-set priority action, also pulling towards the nearest objects before any priority is
-# set, with references that fall with distance [ours] (mtorch/modules/scripted.py).
+# [ours] A faster hand-set priority action that reads only o_i: it pulls at the start and while
+# carrying, and listens only at its object (mtorch/modules/scripted.py, docs/design.md).
 defaults: [handset, _self_]
 policy: eager_handset

@@ -181,8 +181,8 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     saved = torch.load(path, map_location=device, weights_only=False)
     check_signature(saved["signature"], env_cfg, path)
     env = TransportEnv(env_cfg, num_envs=1, device=device)
-    arch = {"action_margin": 0.0, **saved.get("architecture", {})}  # older ones: no margin
-    actor = make_actor(env, **arch).to(device)
+    # checkpoints older than action_margin get make_actor's default, 0: the range they had
+    actor = make_actor(env, **saved.get("architecture", {})).to(device)
     actor.load_state_dict(saved["actor"])
     return actor.eval()
 

@@ -115,20 +115,21 @@ class HandsetPolicy(TensorDictModuleBase):
     (no pull towards c), so a stuck group converges on one object through communication."""
 
     action_mode = "priority"
+    reads = (
+        ROBOT_POS,
+        OBJECT_POS,
+        DELIVERED,
+        ("agents", "phi"),
+        ("agents", "selection"),
+        ("objects", "velocity"),
+    )
 
     def __init__(
         self, n_neighbours: int = 2, generator: torch.Generator | None = None, action_key=ACTION
     ) -> None:
         super().__init__()
         self.n_neighbours = n_neighbours
-        self.in_keys = [
-            ROBOT_POS,
-            OBJECT_POS,
-            DELIVERED,
-            ("agents", "phi"),
-            ("agents", "selection"),
-            ("objects", "velocity"),
-        ]
+        self.in_keys = list(self.reads)
         self.out_keys = [action_key]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -164,9 +165,7 @@ class EagerHandsetPolicy(HandsetPolicy):
     SLOPE = 0.02  # /m
     AT = 0.3  # m: the contact radius (0.2 m) and a margin
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.in_keys = [k for k in self.in_keys if k != ("agents", "selection")]  # not in o_i
+    reads = (ROBOT_POS, OBJECT_POS, DELIVERED, ("agents", "phi"), ("objects", "velocity"))
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         k = self.n_neighbours
