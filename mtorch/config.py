@@ -111,6 +111,9 @@ class EvalConfig:
     them; more threads than free cores is much slower."""
     jobs: int = 2
     """Processes that evaluate cells in parallel (1: in this process)."""
+    per_trial: bool = False
+    """Also write ``trials.csv``: one row per trial (success, completion and parallel time,
+    returns), for paired comparisons of methods on the same trials."""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -133,7 +136,8 @@ class AlgoConfig:
     collect_steps: int = 16
     """Env steps per scenario in each collected batch (frames per batch = num_envs x this)."""
     total_frames: int = 30_000_000
-    """Frames (scenario steps) to collect; the study's 2e5 episodes x 150 steps = 3e7."""
+    """Frames (scenario steps) to collect; the study's 2e5 episodes x 150 steps = 3e7. 0: no
+    MADDPG phase (a warm start, then ES fine-tuning, for example)."""
     init_random_frames: int = 50_000
     """Frames collected before the first update."""
     buffer_size: int = 1_000_000
@@ -188,23 +192,42 @@ class AlgoConfig:
     critic_warmup_frames: int = 0
     """Frames during which only the critic is updated (lets it learn the warm-started policy's
     value before its gradient steers the actor)."""
+    es_iterations: int = 0
+    """Iterations of evolution-strategies fine-tuning after MADDPG (mtorch/es.py) [ours]; 0 skips
+    the phase."""
+    es_pairs: int = 6
+    """Antithetic pairs of parameter perturbations per ES iteration."""
+    es_sigma: float = 0.003
+    """Std of the ES perturbation of every actor parameter."""
+    es_lr: float = 5e-4
+    """Adam learning rate of the ES phase."""
+    es_trials: int = 300
+    """Fresh trials at the training cell that every perturbed actor of one ES iteration rolls."""
+    es_failure_time: float = 1500.0
+    """Cost (s) of a failed trial in the ES objective, the mean completion time."""
+    es_eval_every: int = 5
+    """ES iterations between held-out evaluations (which choose best.pt)."""
 
     def __post_init__(self) -> None:
         positive = (
             "num_envs",
             "collect_steps",
-            "total_frames",
             "buffer_size",
             "batch_size",
             "depth",
             "num_cells",
             "anneal_frames",
             "n_steps",
+            "es_pairs",
+            "es_trials",
+            "es_eval_every",
         )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")
         for name in (
+            "total_frames",
+            "es_iterations",
             "init_random_frames",
             "updates_per_batch",
             "warm_start_frames",
@@ -214,6 +237,9 @@ class AlgoConfig:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
+        for name in ("es_sigma", "es_lr", "es_failure_time"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be > 0")
         if not 0 <= self.action_margin <= 1:
             raise ValueError(f"algo.action_margin={self.action_margin!r} must be in [0, 1]")
         if not 0 <= self.gamma <= 1:

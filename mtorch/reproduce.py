@@ -40,8 +40,8 @@ class ReproduceConfig:
     """Learned methods to train."""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """Training seeds of each learned method."""
-    algo: str = "maddpg_bc"
-    """The conf/algo/ choice every training run uses."""
+    algo: str = "es"
+    """The conf/algo/ choice every training run uses (es: the published recipe)."""
     train_overrides: list[str] = field(default_factory=list)
     """Further overrides of every training run (the preset's budget, e.g. algo.total_frames)."""
     eval_methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))

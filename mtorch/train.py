@@ -1,9 +1,12 @@
-"""MADDPG training of the structured policy and its ablations (SPEC §2), from torchrl parts.
+"""MADDPG training of the structured policy and its ablations (SPEC §2), from torchrl parts,
+optionally after a behaviour-cloning warm start (mtorch/warm_start.py) and before an
+evolution-strategies fine-tuning phase (mtorch/es.py).
 
 ``mtorch-train method=local seed=2`` (or ``python -m mtorch.train ...``) trains one method with
 one seed into its run dir: ``train/*.csv`` metrics (torchrl logger), ``checkpoints/last.pt``
-(everything, for ``resume=true``), ``checkpoints/actor.pt`` (the final actor, small) and
-``checkpoints/best.pt`` (the actor with the best held-out evaluation: highest SR, then lowest TT).
+(everything, for ``resume=true``; ``es.pt`` beside it in the ES phase), ``checkpoints/actor.pt``
+(the final actor, small) and ``checkpoints/best.pt`` (the actor with the best held-out
+evaluation: highest SR, then lowest TT).
 """
 
 from __future__ import annotations
@@ -32,16 +35,18 @@ from tqdm import tqdm
 
 from mtorch.config import CONF_DIR, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
+from mtorch.es import EvolutionStrategies
 from mtorch.eval.evaluate import evaluate_cell
 from mtorch.io import atomic_write
 from mtorch.modules.actor import GLOBAL_STATE, make_actor, make_critic, observation_signature
 from mtorch.modules.scripted import SCRIPTED
-from mtorch.warm_start import clamp_target
+from mtorch.warm_start import clamp_target, clone_expert
 
 register_configs()
 
 EXPERT = ("agents", "expert_action")  # the hand-set action, target of the cloning term
 STEPS = ("agents", "steps_to_next_obs")  # steps behind an n-step target (read by the TD0 estimator)
+ES_STATE = "es.pt"  # the ES phase's state, next to last.pt
 STORED_KEYS = [  # what a transition keeps in the replay buffer
     ("agents", "observation"),
     ("agents", "action"),
@@ -145,8 +150,6 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         to_buffer.load_state_dict(saved["n_step_tail"])
         counters, episode_sums, rng_state = saved["counters"], saved["episode_sums"], saved["rng"]
     elif algo.warm_start != "none":
-        from mtorch.warm_start import clone_expert
-
         warm = clone_expert(
             actor,
             env_cfg,
@@ -281,19 +284,78 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         tick = time.perf_counter()
     collector.shutdown()
     bar.close()
+    if remaining <= 0 and not (ckpt_dir / "last.pt").is_file():  # a warm start and no MADDPG
+        _save_checkpoint(
+            ckpt_dir, cfg, env, actor, loss, noise, optimisers, to_buffer, counters, episode_sums
+        )
 
-    # -- final evaluation --------------------------------------------------------------------
-    evaluation = _evaluate(actor, cfg, env_cfg)
-    for name, value in evaluation.items():
-        logger.log_scalar(name, value, step=counters["frames"])
-    metrics.update(evaluation)
+    # -- final evaluation (done already if a resumed run had reached the ES phase) -------------
+    if not (cfg.resume and (ckpt_dir / ES_STATE).is_file()):
+        evaluation = _evaluate(actor, cfg, env_cfg)
+        for name, value in evaluation.items():
+            logger.log_scalar(name, value, step=counters["frames"])
+        metrics.update(evaluation)
+        _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
+    if algo.es_iterations:
+        metrics.update(_evolve(actor, cfg, env_cfg, ckpt_dir, logger, counters))
     _save_actor(ckpt_dir / "actor.pt", actor, cfg, env_cfg)
-    _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
     metrics.update({f"best/{k.split('/')[-1]}": v for k, v in counters["best"].items()})
     metrics["train/frames"] = counters["frames"]
     metrics["train/updates"] = counters["updates"]
     metrics["time/collect_s"], metrics["time/update_s"] = timers["collect"], timers["update"]
     return metrics
+
+
+def _evolve(actor, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters: dict) -> dict:
+    """The ES phase (mtorch/es.py) on trials of the held-out evaluation's cell and horizon,
+    evaluated every ``algo.es_eval_every`` iterations (and at its end) to choose ``best.pt``.
+    Its state goes to ``checkpoints/es.pt`` after every iteration, for ``resume=true``.
+
+    The population's mean R1 and R2 (``train/R1``, ``train/R2``) and the evaluations
+    (``eval/…``) continue MADDPG's curves, at the frames rolled so far. The population's trials
+    run to completion (up to the evaluation horizon), so their returns compare across methods
+    of this phase, not with MADDPG's 150-step episodes."""
+    algo, path = cfg.algo, ckpt_dir / ES_STATE
+    es = EvolutionStrategies(
+        actor, algo, dataclasses.replace(env_cfg, horizon=cfg.eval_horizon), cfg.seed, cfg.device
+    )
+    if cfg.resume and path.is_file():
+        saved = torch.load(path, map_location=cfg.device, weights_only=False)
+        es.load_state_dict(saved["es"])
+        counters.update(saved["counters"])
+    evaluation: dict[str, float] = {}
+    bar = tqdm(
+        range(es.iteration, algo.es_iterations),
+        initial=es.iteration,
+        total=algo.es_iterations,
+        unit="it",
+        desc="ES",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+    )
+    for _ in bar:
+        rolled = es.step()
+        counters["es_iterations"] = es.iteration
+        counters["es_frames"] = counters.get("es_frames", 0) + int(rolled.pop("es/frames"))
+        for name, value in rolled.items():  # the returns continue MADDPG's curves (by frames)
+            step = (
+                counters["frames"] + counters["es_frames"]
+                if name.startswith("train/")
+                else es.iteration
+            )
+            logger.log_scalar(name, value, step=step)
+        bar.set_postfix(cost=rolled["es/cost_mean"], refresh=False)
+        if es.iteration % algo.es_eval_every == 0 or es.iteration == algo.es_iterations:
+            evaluation = _evaluate(actor, cfg, env_cfg)
+            for name, value in evaluation.items():
+                logger.log_scalar(name, value, step=counters["frames"] + counters["es_frames"])
+            _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
+        atomic_write(
+            path, lambda tmp: torch.save({"es": es.state_dict(), "counters": counters}, tmp)
+        )
+    if not evaluation:  # resumed after the last iteration
+        evaluation = _evaluate(actor, cfg, env_cfg)
+    return {**evaluation, "es/iterations": es.iteration, "es/frames": counters["es_frames"]}
 
 
 class _Transitions:
@@ -348,6 +410,7 @@ def _keep_best(evaluation: dict, counters: dict, path: Path, actor, cfg, env_cfg
             "eval/SR": evaluation["eval/SR"],
             "eval/TT": evaluation["eval/TT"],
             "frames": counters["frames"],
+            "es_iterations": counters.get("es_iterations", 0),
         }
         _save_actor(path, actor, cfg, env_cfg)
 

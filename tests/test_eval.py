@@ -52,11 +52,16 @@ def test_run_trials_times_match_a_plain_rollout(run_policy):
     history = run_policy(env, NearestPolicy(), env.reset(), cfg.horizon)
     terminated = torch.stack([td.get(("next", "terminated"))[:, 0] for td in history])  # [T, B]
     n_moving = torch.stack([td.get(("next", "info", "n_moving"))[:, 0] for td in history])
+    r1, r2 = (
+        torch.stack([td.get(("next", "info", r))[:, 0] for td in history]) for r in ["r1", "r2"]
+    )
     for s in range(4):
         steps = terminated[:, s].nonzero()[0].item() + 1
         assert time[s].item() == steps * cfg.period
         expected = (n_moving[:steps, s] >= 2).sum().item() * cfg.period
         assert trials["parallel_time"][s].item() == expected
+        assert torch.isclose(trials["r1"][s], r1[:steps, s].sum())  # every object, once
+        assert torch.isclose(trials["r2"][s], r2[:steps, s].sum())
     assert (trials["parallel_time"] > 0).any()  # robots on light objects carried in parallel
 
 
@@ -119,6 +124,22 @@ def test_evaluate_writes_the_tables(tiny_eval_cfg, tmp_path):
     tex = (tmp_path / "results.tex").read_text()
     assert "\\begin{tabular}" in tex and "nearest\\_one" in tex
     assert "nearest_one" in (tmp_path / "results.md").read_text()
+
+
+def test_per_trial_rows_add_up_to_the_results(tiny_eval_cfg, tmp_path):
+    results = evaluate(dataclasses.replace(tiny_eval_cfg, per_trial=True), tmp_path)
+    trials = pd.read_csv(tmp_path / "trials.csv")
+    assert len(trials) == len(results) * tiny_eval_cfg.trials
+    assert set(trials.columns) >= {"trial", "success", "completion_time", "r1", "r2"}
+    cell = ["grid", "N", "M", "P", "method"]
+    sr = trials.groupby(cell).success.mean()
+    tt = trials[trials.success].groupby(cell).completion_time.mean()
+    for _, row in results.iterrows():
+        key = tuple(row[cell])
+        assert sr[key] == pytest.approx(row.SR)
+        assert (math.isnan(row.TT) and key not in tt) or tt[key] == pytest.approx(row.TT)
+    evaluate(tiny_eval_cfg, tmp_path / "off")  # per_trial is off by default
+    assert not (tmp_path / "off" / "trials.csv").exists()
 
 
 def test_evaluate_is_reproducible(tiny_eval_cfg):

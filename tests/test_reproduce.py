@@ -25,6 +25,9 @@ TINY_TRAIN = [
     "eval_trials=2",
     "eval_horizon=20",
     "eval_every=16",
+    "algo.es_iterations=2",
+    "algo.es_pairs=1",
+    "algo.es_trials=2",
 ]
 TINY_EVAL = [
     "trials=4",

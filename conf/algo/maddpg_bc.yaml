@@ -1,6 +1,6 @@
 # The warm-started recipe with a constant, stronger cloning term, a longer critic-only phase and
-# a slower actor: the best Ours measured so far (see the README's "Why Ours does not beat
-# Nearest-one"). The recipe of the published outputs/reference/ runs.
+# a slower actor: the best MADDPG measured (README, "Ours against Nearest-one at the training
+# cell"). The recipe of the earlier published runs in outputs/reference/maddpg/.
 defaults: [maddpg_handset, _self_]
 bc_weight: 5.0
 bc_anneal_frames: 0

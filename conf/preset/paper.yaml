@@ -1,5 +1,7 @@
 # @package _global_
-# The study's budget: 2e5 episodes x 150 steps = 3e7 frames per run, 100 trials per cell.
+# The study's MADDPG budget: 2e5 episodes x 150 steps = 3e7 frames per run (after the
+# warm start of algo=maddpg_bc), 100 trials per cell.
+algo: maddpg_bc
 train_overrides:
   - algo.total_frames=30000000
   - algo.anneal_frames=30000000

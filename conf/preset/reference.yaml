@@ -1,12 +1,9 @@
 # @package _global_
-# The budget of the published results in outputs/reference/: 1.2e7 frames per run (40% of the
-# study's), the largest that fits one working session of this 2-core machine with the report
-# written (12 runs, 2 at a time: about 2 h). 200 held-out trials for model selection, 100 per cell.
+# The recipe of the published results in outputs/reference/ (conf/algo/es.yaml): behaviour
+# cloning of eager_handset on 1e6 frames, then 50 iterations of evolution strategies (each 12
+# actors x 300 trials), the actor chosen on 1000 held-out trials. 100 trials per cell.
+algo: es
 train_overrides:
-  - algo.total_frames=12000000
-  - algo.anneal_frames=12000000
-  - eval_every=1000000
-  - eval_trials=200
-  - checkpoint_every=2000000
+  - eval_trials=1000
 eval_overrides:
   - trials=100

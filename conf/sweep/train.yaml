@@ -1,9 +1,11 @@
 # @package _global_
-# Every learned method x 3 seeds with the recipe of the published results (maddpg_bc):
+# Every learned method x 3 seeds with the recipe of the published results (algo=es, its actors
+# chosen on 1000 held-out trials):
 #   mtorch-train +sweep=train -m
 # Run dirs: outputs/train/<method>/seed<k>/ (mtorch-eval checkpoint_dir=outputs/train reads them).
 defaults:
-  - override /algo: maddpg_bc
+  - override /algo: es
+eval_trials: 1000
 hydra:
   sweeper:
     params:

@@ -31,8 +31,8 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
     """Roll ``policy`` from a fresh reset until every trial is done or the horizon is reached.
 
     Returns per trial ([num_envs] each): ``success`` (bool), ``completion_time`` (s, NaN where
-    not every object was delivered) and ``parallel_time`` (s during which two or more objects
-    moved at once, up to completion).
+    not every object was delivered), ``parallel_time`` (s during which two or more objects
+    moved at once, up to completion) and the episode's returns ``r1`` and ``r2`` (SPEC §2).
     """
     period = env.cfg.period
     td = env.reset()
@@ -40,10 +40,13 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
     success = torch.zeros_like(finished)
     completion = torch.full((env.num_envs,), math.nan, device=env.device)
     parallel = torch.zeros(env.num_envs, device=env.device)
+    returns = torch.zeros(2, env.num_envs, device=env.device)
     for step in range(env.cfg.horizon):
         td = env.step(policy(td))
         after = td.get("next")
         parallel += ((after.get(("info", "n_moving")).squeeze(-1) >= 2) & ~finished) * period
+        rewards = torch.stack([after.get(("info", "r1")), after.get(("info", "r2"))])[..., 0]
+        returns += rewards * ~finished
         delivered_now = after.get("terminated").squeeze(-1) & ~finished
         completion = torch.where(delivered_now, (step + 1) * period, completion)
         success |= delivered_now
@@ -51,7 +54,13 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
         if finished.all():
             break
         td = advance(env, td)
-    return {"success": success, "completion_time": completion, "parallel_time": parallel}
+    return {
+        "success": success,
+        "completion_time": completion,
+        "parallel_time": parallel,
+        "r1": returns[0],
+        "r2": returns[1],
+    }
 
 
 def summarize(trials: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -105,11 +114,14 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
     else:
         torch.set_num_threads(cfg.threads)
         rows = [run(job) for job in progress(jobs)]
+    per_trial = [row.pop("per_trial") for row in rows]
     results = pd.DataFrame(rows, columns=COLUMNS).astype({"seed": "Int64"})
     if output_dir is not None:
-        from mtorch.eval.tables import write_results
+        from mtorch.eval.tables import write_results, write_trials
 
         write_results(results, Path(output_dir))
+        if cfg.per_trial:
+            write_trials(pd.concat(per_trial, ignore_index=True), Path(output_dir))
     return results
 
 
@@ -128,14 +140,14 @@ def _evaluate_job(cfg: EvalConfig, job: tuple) -> dict:
         train_seed=train_seed,
         device=cfg.device,
     )
-    metrics = evaluate_cell(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
-    return {
-        "grid": grid,
-        "N": n,
-        "M": m,
-        "P": p,
-        "method": name,
-        "seed": train_seed,
-        "trials": cfg.trials,
-        **metrics,
-    }
+    env = TransportEnv(
+        method.env_config(env_cfg), num_envs=cfg.trials, device=cfg.device, seed=cfg.seed
+    )
+    trials = run_trials(env, policy)
+    key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": train_seed}
+    per_trial = None
+    if cfg.per_trial:
+        per_trial = pd.DataFrame({k: v.cpu().numpy() for k, v in trials.items()})
+        per_trial.insert(0, "trial", range(cfg.trials))
+        per_trial = per_trial.assign(**key)[[*key, *per_trial.columns]]
+    return {**key, "trials": cfg.trials, **summarize(trials), "per_trial": per_trial}

@@ -24,6 +24,13 @@ def write_results(results: pd.DataFrame, output_dir: Path) -> dict[str, Path]:
     return paths
 
 
+def write_trials(trials: pd.DataFrame, output_dir: Path) -> Path:
+    """Write the per-trial rows (``per_trial=true``) to ``trials.csv`` in ``output_dir``."""
+    return atomic_write(
+        output_dir / "trials.csv", lambda tmp: trials.to_csv(tmp, index=False, float_format="%.6g")
+    )
+
+
 def _latex(results: pd.DataFrame) -> str:
     table = results.copy()
     table["seed"] = table["seed"].astype("string").fillna("")

@@ -1,0 +1,69 @@
+env:
+  n_robots: 3
+  n_objects: 6
+  n_neighbours: 2
+  heavy_prob: 0.5
+  light_mass: 1.0
+  heavy_mass: 3.0
+  capacity: 1.0
+  arena_low: 2.0
+  arena_high: 8.0
+  goal_center:
+  - 5.0
+  - 5.0
+  goal_radius: 4.0
+  robot_speed: 0.25
+  object_speed: 0.25
+  contact_radius: 0.2
+  delivery_tolerance: 0.05
+  period: 1.0
+  substeps: 10
+  horizon: 150
+  k_phi: 0.2
+  motion_weight: 0.25
+  global_comm: true
+  observe_priorities: true
+  priority_dynamics: true
+  action_mode: priority
+method:
+  policy: learned
+  global_comm: false
+  observe_priorities: false
+  priority_dynamics: false
+  stuck_threshold: 1.0
+algo:
+  num_envs: 256
+  collect_steps: 16
+  total_frames: 12000000
+  init_random_frames: 0
+  buffer_size: 1000000
+  batch_size: 1024
+  updates_per_batch: 4
+  gamma: 0.99
+  n_steps: 1
+  actor_lr: 0.0001
+  critic_lr: 0.001
+  tau: 0.005
+  max_grad_norm: 10.0
+  depth: 4
+  num_cells: 64
+  critic_state: false
+  sigma_init: 0.1
+  sigma_end: 0.02
+  anneal_frames: 12000000
+  warm_start: handset
+  warm_start_frames: 200000
+  bc_weight: 5.0
+  bc_anneal_frames: 0
+  critic_warmup_frames: 500000
+seed: 1
+device: cpu
+logger: csv
+eval_every: 1000000
+eval_trials: 200
+eval_horizon: 600
+eval_seed: 1000003
+checkpoint_every: 2000000
+resume: true
+progress: false
+threads: 1
