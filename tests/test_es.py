@@ -6,12 +6,12 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
+from test_train import actor_params, compose_train
 
 from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.es import PopulationPolicy, rank_gradient, repeated_trials, trial_costs
 from mtorch.modules.actor import make_actor
 from mtorch.train import train
-from tests.test_train import actor_params, compose_train
 
 TINY_ES = ["algo.es_iterations=3", "algo.es_trials=3", "algo.es_pairs=2", "algo.es_eval_every=2"]
 
