@@ -19,7 +19,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from mtorch.config import CONF_DIR, REFERENCE_CHECKPOINTS, TrainConfig, to_typed
+from mtorch.config import CONF_DIR, REFERENCE_CHECKPOINTS, TrainConfig, register_configs, to_typed
 
 
 def main() -> None:
@@ -36,6 +36,7 @@ def main() -> None:
     from mtorch.eval.evaluate import run_trials
     from mtorch.modules.actor import load_actor
 
+    register_configs()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = to_typed(compose("train", overrides=["algo=es"]), TrainConfig)
     algo = cfg.algo

@@ -119,7 +119,8 @@ train_seeds:
 - 0
 - 1
 - 2
-checkpoint_dir: /work/run5/outputs/reproduce/reference/train
+checkpoint_dir: /work/main/outputs/reproduce/es/train
 device: cpu
 threads: 1
 jobs: 2
+per_trial: false

@@ -7,13 +7,9 @@ seeds:
 - 0
 - 1
 - 2
-algo: maddpg_bc
+algo: es
 train_overrides:
-- algo.total_frames=12000000
-- algo.anneal_frames=12000000
-- eval_every=1000000
-- eval_trials=200
-- checkpoint_every=2000000
+- eval_trials=1000
 eval_methods:
 - ours
 - local
@@ -27,4 +23,4 @@ eval_methods:
 eval_overrides:
 - trials=100
 jobs: 2
-publish: outputs/reference
+publish: null

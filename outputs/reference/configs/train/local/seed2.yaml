@@ -34,36 +34,44 @@ method:
 algo:
   num_envs: 256
   collect_steps: 16
-  total_frames: 12000000
-  init_random_frames: 0
-  buffer_size: 1000000
+  total_frames: 0
+  init_random_frames: 50000
+  buffer_size: 1024
   batch_size: 1024
   updates_per_batch: 4
   gamma: 0.99
   n_steps: 1
-  actor_lr: 0.0001
+  actor_lr: 0.0003
   critic_lr: 0.001
   tau: 0.005
   max_grad_norm: 10.0
   depth: 4
   num_cells: 64
+  action_margin: 0.05
   critic_state: false
-  sigma_init: 0.1
-  sigma_end: 0.02
-  anneal_frames: 12000000
-  warm_start: handset
-  warm_start_frames: 200000
-  bc_weight: 5.0
+  sigma_init: 0.3
+  sigma_end: 0.05
+  anneal_frames: 15000000
+  warm_start: eager_handset
+  warm_start_frames: 1000000
+  bc_weight: 0.0
   bc_anneal_frames: 0
-  critic_warmup_frames: 500000
+  critic_warmup_frames: 0
+  es_iterations: 50
+  es_pairs: 6
+  es_sigma: 0.003
+  es_lr: 0.0005
+  es_trials: 300
+  es_failure_time: 1500.0
+  es_eval_every: 5
 seed: 2
 device: cpu
 logger: csv
 eval_every: 1000000
-eval_trials: 200
+eval_trials: 1000
 eval_horizon: 600
 eval_seed: 1000003
-checkpoint_every: 2000000
+checkpoint_every: 1000000
 resume: true
 progress: false
 threads: 1
