@@ -17,7 +17,6 @@ import time
 
 import torch
 from hydra import compose, initialize_config_dir
-from tensordict import TensorDict
 
 from mtorch.config import CONF_DIR, REFERENCE_CHECKPOINTS, TrainConfig, register_configs, to_typed
 
@@ -50,7 +49,7 @@ def main() -> None:
     per_iteration = (time.perf_counter() - start) / args.iterations
 
     # the same population, one actor at a time (what batching the population saves)
-    population = TensorDict.from_module(actor.module[0].module).data.expand(2 * algo.es_pairs)
+    population = es.params.data.expand(2 * algo.es_pairs)
     start = time.perf_counter()
     for member in range(2 * algo.es_pairs):
         env = repeated_trials(env_cfg, algo.es_trials, 1, seed=0)

@@ -85,7 +85,7 @@ class EvolutionStrategies:
         """``env_cfg``: the trials' cell and horizon (those of the held-out evaluation)."""
         self.actor, self.algo, self.env_cfg, self.seed = actor, algo, env_cfg, seed
         self.device = device
-        self.network = actor.module[0].module
+        self.network = actor.module[0].module  # what PopulationPolicy perturbs
         self.params = TensorDict.from_module(self.network)
         self.optimiser = torch.optim.Adam(self.network.parameters(), lr=algo.es_lr)
         self.iteration = 0

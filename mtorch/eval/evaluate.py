@@ -84,8 +84,20 @@ def evaluate_cell(
     device: str = "cpu",
 ) -> dict[str, float]:
     """SR, TT and t_a of ``policy`` (acting as ``method``) over ``trials`` trials of one cell."""
+    return summarize(cell_trials(env_cfg, method, trials, seed, policy, device))
+
+
+def cell_trials(
+    env_cfg: TransportConfig,
+    method: MethodConfig,
+    trials: int,
+    seed: int,
+    policy: TensorDictModuleBase,
+    device: str = "cpu",
+) -> dict[str, torch.Tensor]:
+    """``run_trials`` of ``policy`` (acting as ``method``) over ``trials`` trials of one cell."""
     env = TransportEnv(method.env_config(env_cfg), num_envs=trials, device=device, seed=seed)
-    return summarize(run_trials(env, policy))
+    return run_trials(env, policy)
 
 
 def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFrame:
@@ -140,10 +152,7 @@ def _evaluate_job(cfg: EvalConfig, job: tuple) -> dict:
         train_seed=train_seed,
         device=cfg.device,
     )
-    env = TransportEnv(
-        method.env_config(env_cfg), num_envs=cfg.trials, device=cfg.device, seed=cfg.seed
-    )
-    trials = run_trials(env, policy)
+    trials = cell_trials(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
     key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": train_seed}
     per_trial = None
     if cfg.per_trial:
