@@ -3,7 +3,8 @@
 Times ``--iterations`` ES iterations of the published Ours actor (seed 0) at the training cell (every perturbed actor
 of an iteration rolls the same trials, all in one batched env) and prints seconds per iteration,
 the frames (scenario steps) rolled per second, and the projected wall time of the phase
-(``algo.es_iterations`` iterations, without its held-out evaluations). For comparison it also
+(its ``algo.es_frames`` budget at this actor's frames per iteration, or ``algo.es_iterations``
+iterations if that comes first; without its held-out evaluations). For comparison it also
 times the same iteration's actors rolled one after another, each in its own env.
 
     python benchmarks/es_throughput.py --iterations 3
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 
 import torch
@@ -63,10 +65,10 @@ def main() -> None:
     print(f"s per iteration, batched     {per_iteration:>8.1f}")
     print(f"s per iteration, one by one  {sequential:>8.1f}   (rolled once)")
     print(f"frames/s (batched)           {frames / args.iterations / per_iteration:>8,.0f}")
-    print(
-        f"projected {algo.es_iterations} iterations   {algo.es_iterations * per_iteration / 60:>8.1f}"
-        " min"
-    )
+    iterations = algo.es_iterations
+    if algo.es_frames:
+        iterations = min(iterations, math.ceil(algo.es_frames * args.iterations / frames))
+    print(f"projected {iterations} iterations   {iterations * per_iteration / 60:>8.1f} min")
 
 
 if __name__ == "__main__":

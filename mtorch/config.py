@@ -195,6 +195,10 @@ class AlgoConfig:
     es_iterations: int = 0
     """Iterations of evolution-strategies fine-tuning after MADDPG (mtorch/es.py) [ours]; 0 skips
     the phase."""
+    es_frames: int = 0
+    """Frames (scenario steps) the ES phase may roll: it ends after the iteration that reaches
+    them, if that comes before es_iterations; 0: no limit. With it every method stops at the same
+    training budget, whatever the length of its trials."""
     es_pairs: int = 6
     """Antithetic pairs of parameter perturbations per ES iteration."""
     es_sigma: float = 0.003
@@ -228,6 +232,7 @@ class AlgoConfig:
         for name in (
             "total_frames",
             "es_iterations",
+            "es_frames",
             "init_random_frames",
             "updates_per_batch",
             "warm_start_frames",

@@ -307,8 +307,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
 
 
 def _evolve(actor, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters: dict) -> dict:
-    """The ES phase (mtorch/es.py) on trials of the held-out evaluation's cell and horizon,
-    evaluated every ``algo.es_eval_every`` iterations (and at its end) to choose ``best.pt``.
+    """The ES phase (mtorch/es.py) on trials of the held-out evaluation's cell and horizon, for
+    ``algo.es_iterations`` iterations or until it has rolled ``algo.es_frames``, evaluated every
+    ``algo.es_eval_every`` iterations (and at its end) to choose ``best.pt``.
     Its state goes to ``checkpoints/es.pt`` after every iteration, for ``resume=true``.
 
     The population's mean R1 and R2 (``train/R1``, ``train/R2``) and the evaluations
@@ -333,7 +334,13 @@ def _evolve(actor, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters: 
         disable=not cfg.progress,
         dynamic_ncols=True,
     )
+
+    def spent() -> bool:
+        return 0 < algo.es_frames <= counters.get("es_frames", 0)
+
     for _ in bar:
+        if spent():
+            break
         rolled = es.step()
         counters["es_iterations"] = es.iteration
         counters["es_frames"] = counters.get("es_frames", 0) + int(rolled.pop("es/frames"))
@@ -345,7 +352,8 @@ def _evolve(actor, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters: 
             )
             logger.log_scalar(name, value, step=step)
         bar.set_postfix(cost=rolled["es/cost_mean"], refresh=False)
-        if es.iteration % algo.es_eval_every == 0 or es.iteration == algo.es_iterations:
+        last = es.iteration == algo.es_iterations or spent()
+        if es.iteration % algo.es_eval_every == 0 or last:
             evaluation = _evaluate(actor, cfg, env_cfg)
             for name, value in evaluation.items():
                 logger.log_scalar(name, value, step=counters["frames"] + counters["es_frames"])
@@ -353,9 +361,10 @@ def _evolve(actor, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters: 
         atomic_write(
             path, lambda tmp: torch.save({"es": es.state_dict(), "counters": counters}, tmp)
         )
+    bar.close()
     if not evaluation:  # resumed after the last iteration
         evaluation = _evaluate(actor, cfg, env_cfg)
-    return {**evaluation, "es/iterations": es.iteration, "es/frames": counters["es_frames"]}
+    return {**evaluation, "es/iterations": es.iteration, "es/frames": counters.get("es_frames", 0)}
 
 
 class _Transitions:

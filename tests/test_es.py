@@ -99,8 +99,20 @@ def test_es_only_after_a_warm_start_resumes_without_cloning_again(tmp_path):
     assert "warm_start/mse" not in resumed and resumed["es/iterations"] == 3
 
 
+def test_es_phase_stops_at_its_frame_budget(tmp_path):
+    one = train(compose_train(TINY_ES + ["algo.es_iterations=1"]), tmp_path / "one")
+    budget = [f"algo.es_frames={one['es/frames']}", "algo.es_iterations=5"]
+    metrics = train(compose_train(TINY_ES + budget), tmp_path / "budget")
+    assert metrics["es/iterations"] == 1 and metrics["es/frames"] == one["es/frames"]
+    resumed = train(compose_train(TINY_ES + budget + ["resume=true"]), tmp_path / "budget")
+    assert resumed["es/iterations"] == 1  # the budget is spent: no further iteration
+    more = [f"algo.es_frames={one['es/frames'] + 1}", "algo.es_iterations=5"]
+    assert train(compose_train(TINY_ES + more), tmp_path / "more")["es/iterations"] == 2
+
+
 @pytest.mark.parametrize(
-    "override", ["algo.es_sigma=0", "algo.es_pairs=0", "algo.es_iterations=-1"]
+    "override",
+    ["algo.es_sigma=0", "algo.es_pairs=0", "algo.es_iterations=-1", "algo.es_frames=-1"],
 )
 def test_bad_es_value_fails(override):
     with pytest.raises(ValueError, match=override.replace(".", r"\.")):

@@ -1,7 +1,7 @@
 # @package _global_
 # The recipe of the published results in outputs/reference/ (conf/algo/es.yaml): behaviour
-# cloning of eager_handset on 1e6 frames, then 50 iterations of evolution strategies (each 12
-# actors x 300 trials), the actor chosen on 1000 held-out trials. 100 trials per cell.
+# cloning of eager_handset on 1e6 frames, then evolution strategies (each iteration 12 actors x
+# 300 trials) up to 2.7e7 frames, the actor chosen on 1000 held-out trials. 100 trials per cell.
 algo: es
 train_overrides:
   - eval_trials=1000

@@ -57,7 +57,8 @@ algo:
   bc_weight: 0.0
   bc_anneal_frames: 0
   critic_warmup_frames: 0
-  es_iterations: 50
+  es_iterations: 100
+  es_frames: 27000000
   es_pairs: 6
   es_sigma: 0.003
   es_lr: 0.0005
