@@ -184,9 +184,6 @@ class AlgoConfig:
     (bc_weight) imitates the same policy, or "handset" when this is "none"."""
     warm_start_frames: int = 200_000
     """Frames of hand-set rollouts used for the behaviour-cloning warm start."""
-    warm_start_endgames: int = 0
-    """Endgames (2 or 3 heavy objects left, small priorities; mtorch/es.py) that the expert also
-    plays for the cloning data, besides warm_start_frames [ours]."""
     bc_weight: float = 0.0
     """Weight of a behaviour-cloning term that pulls the actor towards the hand-set action on
     replayed observations (as in TD3+BC); 0 turns it off."""
@@ -204,17 +201,12 @@ class AlgoConfig:
     training budget, whatever the length of its trials."""
     es_pairs: int = 6
     """Antithetic pairs of parameter perturbations per ES iteration."""
-    es_layers: int = 0
-    """ES perturbs the parameters of the actor's last es_layers layers only; 0: all of them."""
     es_sigma: float = 0.003
     """Std of the ES perturbation of every actor parameter."""
     es_lr: float = 5e-4
     """Adam learning rate of the ES phase."""
     es_trials: int = 300
     """Fresh trials at the training cell that every perturbed actor of one ES iteration rolls."""
-    es_endgame_trials: int = 0
-    """Trials per ES iteration, besides es_trials, that start from an endgame of 2 or 3 heavy
-    objects with small priorities (mtorch/es.py) [ours]; their costs count in the same mean."""
     es_failure_time: float = 1500.0
     """Cost (s) of a failed trial in the ES objective, the mean completion time."""
     es_eval_every: int = 5
@@ -241,12 +233,9 @@ class AlgoConfig:
             "total_frames",
             "es_iterations",
             "es_frames",
-            "es_endgame_trials",
-            "es_layers",
             "init_random_frames",
             "updates_per_batch",
             "warm_start_frames",
-            "warm_start_endgames",
             "critic_warmup_frames",
             "bc_weight",
             "bc_anneal_frames",

@@ -3,14 +3,11 @@
 MADDPG improves the actor through its critic's gradient, and near the ties between two objects
 that gradient is wrong often enough to cost trials (docs/training.md). This phase instead estimates the gradient of the quantity SPEC §4 evaluates: the
 mean completion time over trials at the training cell, a failed trial counted as
-``algo.es_failure_time`` seconds. Each iteration perturbs every actor parameter by ±σε for
+``algo.es_failure_time`` seconds. Each iteration perturbs every actor parameter (not the fixed
+observation scaling) by ±σε for
 ``algo.es_pairs`` Gaussian directions ε (antithetic pairs), rolls all 2·pairs perturbed actors
 on the same ``algo.es_trials`` fresh trials (common random numbers, one batched env), turns their
 costs into centred ranks, and hands the resulting gradient estimate to Adam.
-
-Fresh trials rarely contain the states where a cloned actor fails (an endgame of heavy objects
-whose priorities have decayed to the few hundredths where its expert's decisions sit), so
-``algo.es_endgame_trials`` more trials per iteration start there (:func:`endgame_scenarios`).
 """
 
 from __future__ import annotations
@@ -21,7 +18,6 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.envs import TransportConfig, TransportEnv
-from mtorch.envs.transport import goal_positions, nearest_objects
 from mtorch.eval.evaluate import run_trials
 from mtorch.modules.actor import OBS, PARAM
 
@@ -50,52 +46,16 @@ class PopulationPolicy(TensorDictModuleBase):
         return self.to_action(td)
 
 
-ENDGAME_OBJECTS = (2, 3)  # [ours] undelivered objects an endgame trial starts with, drawn uniformly
-ENDGAME_PRIORITY = 0.1  # [ours] its priorities are uniform in [0, this]
-
-
-def endgame_scenarios(state: TensorDictBase, cfg: TransportConfig, generator) -> TensorDictBase:
-    """Fresh initial states turned into endgames [ours]: all but 2 or 3 objects already delivered
-    (at their goals), the rest heavy, and every robot's priorities small and unequal, as they are
-    after the priorities of the objects carried so far have decayed."""
-    b, n, m = state.batch_size[0], cfg.n_robots, cfg.n_objects
-    choices = torch.tensor([k for k in ENDGAME_OBJECTS if k <= m] or [m])
-    left = choices[torch.randint(len(choices), (b,), generator=generator)]
-    delivered = torch.rand(b, m, generator=generator).argsort(-1) >= left[:, None]
-    phi = ENDGAME_PRIORITY * torch.rand(b, n, m, generator=generator) * ~delivered[:, None, :]
-    delivered, phi = delivered.to(state.device), phi.to(state.device)
-    goals = goal_positions(cfg, state.device).expand(b, m, 2)
-    state = state.clone()
-    state["delivered"] = delivered
-    state["object_pos"] = torch.where(delivered[..., None], goals, state["object_pos"])
-    state["mass"] = torch.full_like(state["mass"], cfg.heavy_mass)
-    state["phi"] = phi
-    state["object_index"], state["object_valid"] = nearest_objects(
-        state["robot_pos"], state["object_pos"], delivered, cfg.n_neighbours
-    )
-    return state
-
-
 def repeated_trials(
-    env_cfg: TransportConfig,
-    trials: int,
-    copies: int,
-    seed: int,
-    device: str = "cpu",
-    endgames: int = 0,
+    env_cfg: TransportConfig, trials: int, copies: int, seed: int, device: str = "cpu"
 ) -> TransportEnv:
-    """A batched env of ``copies`` × (``trials`` + ``endgames``) scenarios: the same initial
-    states (drawn with ``seed``) for every copy, ``trials`` fresh ones and then ``endgames``
-    from :func:`endgame_scenarios`."""
-    drawn = TransportEnv(env_cfg, num_envs=trials + endgames, device=device, seed=seed)
+    """A batched env of ``copies`` × ``trials`` scenarios: the same ``trials`` initial states
+    (drawn with ``seed``) for every copy."""
+    drawn = TransportEnv(env_cfg, num_envs=trials, device=device, seed=seed)
     drawn.reset()
     snapshot = drawn.snapshot()
-    state = snapshot["state"]
-    if endgames:
-        generator = torch.Generator().manual_seed(seed)
-        state = torch.cat([state[:trials], endgame_scenarios(state[trials:], env_cfg, generator)])
-    env = TransportEnv(env_cfg, num_envs=copies * (trials + endgames), device=device, seed=seed)
-    env.restore({"state": torch.cat([state] * copies), "rng": snapshot["rng"]})
+    env = TransportEnv(env_cfg, num_envs=copies * trials, device=device, seed=seed)
+    env.restore({"state": torch.cat([snapshot["state"]] * copies), "rng": snapshot["rng"]})
     return env
 
 
@@ -128,14 +88,23 @@ class EvolutionStrategies:
         self.device = device
         self.network = actor.module[0].module  # what PopulationPolicy perturbs
         self.params = TensorDict.from_module(self.network)
-        # perturb the learned parameters only (not the observation scaling's constants), of the
-        # last es_layers layers when that is set
-        names = [name for name, _ in self.network.named_parameters()]
-        if algo.es_layers:
-            names = names[-2 * algo.es_layers :]  # a weight and a bias per layer
-        self.perturbed = {tuple(name.split(".")) for name in names}
+        # the learned parameters, not the observation scaling's constants (buffers)
+        self.perturbed = {tuple(name.split(".")) for name, _ in self.network.named_parameters()}
         self.optimiser = torch.optim.Adam(self.network.parameters(), lr=algo.es_lr)
         self.iteration = 0
+
+    def directions(self) -> TensorDictBase:
+        """This iteration's ``es_pairs`` Gaussian directions ε, shaped like the network's
+        parameters and buffers (batch [pairs]); zero on the buffers."""
+        pairs = self.algo.es_pairs
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.iteration)
+
+        def direction(key, p):
+            if (key if isinstance(key, tuple) else (key,)) not in self.perturbed:
+                return torch.zeros((pairs, *p.shape), device=p.device)
+            return torch.randn((pairs, *p.shape), generator=generator).to(p.device)
+
+        return self.params.data.named_apply(direction, nested_keys=True, batch_size=[pairs])
 
     @torch.no_grad()
     def step(self) -> dict[str, float]:
@@ -143,42 +112,30 @@ class EvolutionStrategies:
         cost, its trials' mean returns R1 and R2 and success (``train/…``), and the frames
         (scenario steps) it rolled."""
         algo, pairs = self.algo, self.algo.es_pairs
-        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.iteration)
-
-        def direction(key, p):
-            shape = (pairs, *p.shape)
-            if (key if isinstance(key, tuple) else (key,)) not in self.perturbed:
-                return torch.zeros(shape, device=p.device)
-            return torch.randn(shape, generator=generator).to(p.device)
-
-        directions = self.params.data.named_apply(direction, nested_keys=True, batch_size=[pairs])
+        directions = self.directions()
         centre = self.params.data.expand(pairs)
         population = torch.cat(
             [centre + algo.es_sigma * directions, centre - algo.es_sigma * directions]
         )
         trial_seed = TRIAL_SEED + 1000 * self.seed + self.iteration
-        env = repeated_trials(
-            self.env_cfg, algo.es_trials, 2 * pairs, trial_seed, self.device, algo.es_endgame_trials
-        )
+        env = repeated_trials(self.env_cfg, algo.es_trials, 2 * pairs, trial_seed, self.device)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             result = run_trials(env, PopulationPolicy(self.actor, population))
         cost = trial_costs(result, algo.es_failure_time).view(2 * pairs, -1).mean(-1)
-        steps = torch.where(
-            result["success"], result["completion_time"] / self.env_cfg.period, self.env_cfg.horizon
-        )
-        # the returns and success are those of the fresh trials, comparable across settings
-        fresh = {k: v.view(2 * pairs, -1)[:, : algo.es_trials] for k, v in result.items()}
         gradient = rank_gradient(directions, cost, algo.es_sigma)
         for name, p in self.network.named_parameters():
             p.grad = gradient.get(tuple(name.split("."))).clone()
         self.optimiser.step()
         self.iteration += 1
+        steps = torch.where(
+            result["success"], result["completion_time"] / self.env_cfg.period, self.env_cfg.horizon
+        )
         return {
             "es/cost_mean": cost.mean().item(),
             "es/cost_best": cost.min().item(),
-            "train/R1": fresh["r1"].mean().item(),
-            "train/R2": fresh["r2"].mean().item(),
-            "train/success": fresh["success"].float().mean().item(),
+            "train/R1": result["r1"].mean().item(),
+            "train/R2": result["r2"].mean().item(),
+            "train/success": result["success"].float().mean().item(),
             "es/frames": steps.sum().item(),
         }
 

@@ -11,12 +11,10 @@ learns the closest imitation its observation allows.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from mtorch.config import AlgoConfig
-from mtorch.envs import TransportConfig, TransportEnv, advance
-from mtorch.es import repeated_trials
+from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.modules.scripted import SCRIPTED
 
 # tanh reaches the ends of the actor's range only at infinity: aim just inside them
@@ -64,15 +62,12 @@ def clone_expert(
         )
         actions.append(data.get(env.action_key).reshape(-1, *data.get(env.action_key).shape[-2:]))
     collector.shutdown()
-    if algo.warm_start_endgames:
-        endgame_obs, endgame_actions = _endgame_frames(env_cfg, algo, device, seed)
-        observations.append(endgame_obs)
-        actions.append(endgame_actions)
     obs = torch.cat(observations)  # [F, N, obs_dim]
     target = clamp_target(torch.cat(actions), algo.action_margin)  # [F, N, K + 2]
 
     params = [p for p in actor.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(params, lr=1e-3)
+    from tensordict import TensorDict
 
     batch = min(algo.batch_size, obs.shape[0])
     mse = torch.tensor(float("nan"))
@@ -86,24 +81,3 @@ def clone_expert(
             mse.backward()
             optimiser.step()
     return {"warm_start/mse": mse.item()}
-
-
-@torch.no_grad()
-def _endgame_frames(env_cfg: TransportConfig, algo: AlgoConfig, device: str, seed: int):
-    """Observations and expert actions of ``algo.warm_start_endgames`` endgames
-    (mtorch.es.endgame_scenarios) played to their end or to the episode length: the states
-    where an imitation's small errors decide whether a heavy object is ever gathered on."""
-    env = repeated_trials(env_cfg, 0, 1, seed, device, endgames=algo.warm_start_endgames)
-    expert = SCRIPTED[algo.expert](env_cfg.n_neighbours)
-    td = env.reset()
-    playing = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
-    observations, actions = [], []
-    for _ in range(env_cfg.horizon):
-        td = env.step(expert(td))
-        observations.append(td.get(("agents", "observation"))[playing])
-        actions.append(td.get(env.action_key)[playing])
-        playing &= ~td.get(("next", "done")).squeeze(-1)
-        if not playing.any():
-            break
-        td = advance(env, td)
-    return torch.cat(observations), torch.cat(actions)

@@ -9,19 +9,15 @@ from tensordict import TensorDict
 from test_train import actor_params, compose_train
 
 from mtorch.envs import TransportConfig, TransportEnv
-from mtorch.envs.transport import goal_positions
 from mtorch.es import (
-    ENDGAME_OBJECTS,
+    EvolutionStrategies,
     PopulationPolicy,
     rank_gradient,
     repeated_trials,
     trial_costs,
 )
-from mtorch.eval.evaluate import run_trials
 from mtorch.modules.actor import make_actor
-from mtorch.modules.scripted import SCRIPTED
 from mtorch.train import train
-from mtorch.warm_start import _endgame_frames
 
 TINY_ES = ["algo.es_iterations=3", "algo.es_trials=3", "algo.es_pairs=2", "algo.es_eval_every=2"]
 
@@ -42,6 +38,19 @@ def test_population_member_acts_as_the_actor_with_its_parameters():
     assert not torch.allclose(action[:4], action[4:])
 
 
+def test_es_perturbs_the_parameters_not_the_observation_scaling():
+    cfg = compose_train(TINY_ES)
+    env_cfg = cfg.method.env_config(cfg.env)
+    actor = make_actor(TransportEnv(env_cfg, num_envs=1), 2, 16)
+    directions = EvolutionStrategies(actor, cfg.algo, env_cfg, seed=0).directions()
+    scaling = [name for name, _ in actor.module[0].module.named_buffers()]
+    assert scaling  # the observation scaling's shift and scale
+    for name in scaling:
+        assert not directions.get(tuple(name.split("."))).any(), name
+    for name, _ in actor.module[0].module.named_parameters():
+        assert directions.get(tuple(name.split("."))).std() > 0.5, name
+
+
 def test_every_copy_rolls_the_same_trials():
     cfg = TransportConfig(n_robots=2, n_objects=3)
     state = repeated_trials(cfg, trials=5, copies=3, seed=7).reset()
@@ -50,29 +59,6 @@ def test_every_copy_rolls_the_same_trials():
     fresh = TransportEnv(cfg, num_envs=5, seed=7).reset().get(("objects", "position"))
     assert torch.equal(positions[0], fresh)
     assert not torch.equal(positions[0, 0], positions[0, 1])
-
-
-def test_endgame_trials_start_with_few_heavy_objects_and_small_priorities():
-    cfg = TransportConfig(n_robots=3, n_objects=6)
-    env = repeated_trials(cfg, trials=4, copies=2, seed=3, endgames=50)
-    td = env.reset()
-    state = env._state.view(2, 54)
-    assert torch.equal(state[0]["object_pos"], state[1]["object_pos"])  # copies still repeat
-    fresh, endgame = state[0][:4], state[0][4:]
-    assert not fresh["delivered"].any() and not fresh["phi"].any()
-    left = (~endgame["delivered"]).sum(-1)
-    assert set(left.tolist()) == set(ENDGAME_OBJECTS)
-    undelivered = ~endgame["delivered"]
-    assert (endgame["mass"][undelivered] == cfg.heavy_mass).all()
-    goals = goal_positions(cfg, env.device).expand(50, -1, -1)
-    assert torch.equal(endgame["object_pos"][endgame["delivered"]], goals[endgame["delivered"]])
-    phi = endgame["phi"]
-    assert (phi[undelivered.unsqueeze(1).expand_as(phi)] > 0).all()
-    assert (phi <= 0.1).all() and not phi[~undelivered.unsqueeze(1).expand_as(phi)].any()
-    # the robots' K objects are undelivered ones
-    observed = endgame["delivered"].gather(1, endgame["object_index"].flatten(1))
-    assert endgame["object_valid"].any() and not observed[endgame["object_valid"].flatten(1)].any()
-    assert torch.isfinite(td.get(("agents", "observation"))).all()
 
 
 def test_failed_trials_cost_the_failure_time():
@@ -150,14 +136,3 @@ def test_es_phase_stops_at_its_frame_budget(tmp_path):
 def test_bad_es_value_fails(override):
     with pytest.raises(ValueError, match=override.replace(".", r"\.")):
         compose_train([override])
-
-
-def test_cloning_data_holds_each_endgame_until_it_ends():
-    cfg = compose_train(["algo=es", "algo.warm_start_endgames=6", "env.horizon=60"])
-    env_cfg = cfg.method.env_config(cfg.env)
-    obs, actions = _endgame_frames(env_cfg, cfg.algo, "cpu", seed=5)
-    expert = SCRIPTED[cfg.algo.expert](env_cfg.n_neighbours)
-    result = run_trials(repeated_trials(env_cfg, 0, 1, 5, endgames=6), expert)
-    steps = (result["completion_time"] / env_cfg.period).nan_to_num(env_cfg.horizon)
-    assert obs.shape[0] == actions.shape[0] == int(steps.sum())
-    assert obs.shape[1:] == (env_cfg.n_robots, env_cfg.obs_dim)
