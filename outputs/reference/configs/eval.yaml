@@ -119,7 +119,7 @@ train_seeds:
 - 0
 - 1
 - 2
-checkpoint_dir: /work/main/outputs/reproduce/budget/train
+checkpoint_dir: /work/main/outputs/reproduce/fix/train
 device: cpu
 threads: 1
 jobs: 2
