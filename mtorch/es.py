@@ -1,13 +1,13 @@
 """Evolution-strategies fine-tuning of the actor on the evaluation objective (``algo.es_iterations``).
 
 MADDPG improves the actor through its critic's gradient, and near the ties between two objects
-that gradient is wrong often enough to cost trials (docs/training.md). This phase instead estimates the gradient of the quantity SPEC §4 evaluates: the
-mean completion time over trials at the training cell, a failed trial counted as
-``algo.es_failure_time`` seconds. Each iteration perturbs every actor parameter (not the fixed
-observation scaling) by ±σε for
-``algo.es_pairs`` Gaussian directions ε (antithetic pairs), rolls all 2·pairs perturbed actors
-on the same ``algo.es_trials`` fresh trials (common random numbers, one batched env), turns their
-costs into centred ranks, and hands the resulting gradient estimate to Adam.
+that gradient is wrong often enough to cost trials (docs/training.md). This phase instead
+estimates the gradient of the quantity SPEC §4 evaluates: the mean completion time over trials at
+the training cell, a failed trial counted as ``algo.es_failure_time`` seconds. Each iteration
+perturbs every actor parameter (not the fixed observation scaling) by ±σε for ``algo.es_pairs``
+Gaussian directions ε (antithetic pairs), rolls all 2·pairs perturbed actors on the same
+``algo.es_trials`` fresh trials (common random numbers, one batched env), turns their costs into
+centred ranks, and hands the resulting gradient estimate to Adam.
 """
 
 from __future__ import annotations
