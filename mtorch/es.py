@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.envs import TransportConfig, TransportEnv
@@ -87,9 +88,7 @@ class EvolutionStrategies:
         self.actor, self.algo, self.env_cfg, self.seed = actor, algo, env_cfg, seed
         self.device = device
         self.network = actor.module[0].module  # what PopulationPolicy perturbs
-        self.params = TensorDict.from_module(self.network)
-        # the learned parameters, not the observation scaling's constants (buffers)
-        self.perturbed = {tuple(name.split(".")) for name, _ in self.network.named_parameters()}
+        self.params = TensorDict.from_module(self.network)  # parameters and buffers
         self.optimiser = torch.optim.Adam(self.network.parameters(), lr=algo.es_lr)
         self.iteration = 0
 
@@ -99,12 +98,12 @@ class EvolutionStrategies:
         pairs = self.algo.es_pairs
         generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.iteration)
 
-        def direction(key, p):
-            if (key if isinstance(key, tuple) else (key,)) not in self.perturbed:
+        def direction(p):  # the observation scaling's constants are buffers, not parameters
+            if not isinstance(p, nn.Parameter):
                 return torch.zeros((pairs, *p.shape), device=p.device)
             return torch.randn((pairs, *p.shape), generator=generator).to(p.device)
 
-        return self.params.data.named_apply(direction, nested_keys=True, batch_size=[pairs])
+        return self.params.apply(direction, batch_size=[pairs])
 
     @torch.no_grad()
     def step(self) -> dict[str, float]:
