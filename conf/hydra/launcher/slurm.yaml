@@ -1,7 +1,7 @@
 # @package hydra.launcher
 # Sweep jobs as Slurm jobs (hydra-submitit-launcher; pip install -e ".[sweep]"). Fill in your
 # cluster's partition and account, then:
-#   mtorch-train +sweep=train -m hydra/launcher=slurm
+#   mtorch-train -m +sweep=train hydra/launcher=slurm
 defaults:
   - submitit_slurm
 partition: null          # e.g. cpu

@@ -1,0 +1,37 @@
+# mtorch-train --help (Hydra's help template; selected in conf/train.yaml's defaults).
+# Keep the group options in step with conf/: tests/test_readme.py checks them.
+app_name: mtorch-train
+header: "mtorch-train: train one learned method (one seed) of the transport study."
+footer: "Hydra's own flags: mtorch-train --hydra-help. Docs: README.md, docs/training.md."
+template: |-
+  ${hydra.help.header}
+
+  Trains the shared actor of one learned method (ours, local, nocom or nodynamics) on the
+  training cell (N=3 robots, M=6 objects, P=0.5) with the chosen algorithm, evaluates it on
+  held-out trials as it goes and keeps the best actor. It writes into its run folder under
+  outputs/train/ (printed at the start): the metrics under train/scalars/, checkpoints/last.pt
+  (exact resume), checkpoints/actor.pt (final actor) and checkpoints/best.pt (best held-out
+  actor).
+  Overrides are key=value; the fields are documented in mtorch/config.py (TrainConfig).
+
+  == Examples ==
+    mtorch-train method=local seed=2                       # one ablation, one seed
+    mtorch-train method=ours algo=es                       # the recipe of the published actors
+    mtorch-train algo=es algo.warm_start_frames=40000 algo.es_iterations=4   # minutes
+    mtorch-train method=ours resume=true                   # continue an interrupted run
+    mtorch-train -m +sweep=train                           # every learned method x 3 seeds
+
+  == Config groups (group=option) ==
+    method          eager_handset, handset, local, nearest, nearest_one, nocom, nodynamics,
+                    one, ours (only the learned ones train: ours, local, nocom, nodynamics)
+    algo            es, maddpg, maddpg_bc, maddpg_handset
+    env             transport
+    +sweep          train (with -m)
+    hydra/launcher  local_parallel, local_submitit, slurm (with -m; pip install -e ".[sweep]")
+
+  == Frequent keys ==
+    seed, threads, device, logger (csv, tensorboard, wandb), resume, progress, eval_every,
+    eval_trials, algo.total_frames, algo.warm_start, algo.warm_start_frames,
+    algo.es_iterations, algo.es_frames, env.<field> (e.g. env.n_objects=8)
+
+  ${hydra.help.footer}
