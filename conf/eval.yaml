@@ -15,6 +15,7 @@ defaults:
   - method@method_defs.eager_handset: eager_handset
   - grid@grids.A: a
   - grid@grids.B: b
+  - override hydra/help: eval
   - _self_
 
 env:

@@ -4,6 +4,7 @@
 defaults:
   - reproduce_schema
   - preset: quick
+  - override hydra/help: reproduce
   - _self_
 
 hydra:

@@ -6,6 +6,7 @@ defaults:
   - env: transport
   - method: ours
   - algo: maddpg
+  - override hydra/help: train
   - _self_
 
 hydra:
