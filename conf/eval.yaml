@@ -13,6 +13,7 @@ defaults:
   - method@method_defs.nearest_one: nearest_one
   - method@method_defs.handset: handset
   - method@method_defs.eager_handset: eager_handset
+  - method@method_defs.oracle: oracle
   - grid@grids.A: a
   - grid@grids.B: b
   - override hydra/help: eval

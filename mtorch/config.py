@@ -23,7 +23,7 @@ CONF_DIR = str(REPO_DIR / "conf")
 """The repository's ``conf/``."""
 REFERENCE_CHECKPOINTS = str(REPO_DIR / "outputs" / "reference" / "checkpoints")
 """The published actors, ``<method>/seed<k>.pt``."""
-POLICIES = ("learned", "nearest", "one", "nearest_one", "handset", "eager_handset")
+POLICIES = ("learned", "nearest", "one", "nearest_one", "handset", "eager_handset", "oracle")
 EXPERTS = ("handset", "eager_handset")  # scripted priority actions a learned actor can imitate
 
 

@@ -16,6 +16,9 @@ from mtorch.modules.scripted import (
     NearestOnePolicy,
     NearestPolicy,
     OnePolicy,
+    OraclePolicy,
+    assign_teams,
+    robots_needed,
 )
 
 ACTION = ("agents", "action")
@@ -222,6 +225,112 @@ def test_eager_handset_reads_only_the_robots_own_objects(make_env, set_state):
     action = policy(set_state(env, phi=phi, **place)).get(ACTION)
     phi[0, 0, 2] = 0.9  # robot 0's third object
     assert torch.equal(policy(set_state(env, phi=phi, **place)).get(ACTION)[0, 0], action[0, 0])
+
+
+def _greedy_reference(distance, need, delivered):
+    """assign_teams for one scenario with plain loops: distance [M][N], need [M], delivered [M]."""
+    m, n = len(distance), len(distance[0])
+    free, unstaffed, choice = set(range(n)), {l for l in range(m) if not delivered[l]}, [-1] * n
+    while True:
+        options = []
+        for l in sorted(unstaffed):
+            team = sorted(free, key=lambda i: (distance[l][i], i))[: need[l]]
+            if len(team) == need[l]:
+                options.append((distance[l][team[-1]], l, team))
+        if not options:
+            break
+        _, l, team = min(options, key=lambda o: (o[0], o[1]))
+        for i in team:
+            choice[i] = l
+        free -= set(team)
+        unstaffed.discard(l)
+    staffed = [l for l in range(m) if not delivered[l] and l not in unstaffed]
+    targets = staffed or [l for l in range(m) if not delivered[l]] or list(range(m))
+    for i in free:
+        choice[i] = min(targets, key=lambda l: (distance[l][i], l))
+    return choice
+
+
+def _random_states(batch, n, m, seed):
+    g = torch.Generator().manual_seed(seed)
+    distance = torch.rand(batch, m, n, generator=g)
+    need = torch.where(torch.rand(batch, m, generator=g) < 0.5, 3, 1)
+    delivered = torch.rand(batch, m, generator=g) < 0.3
+    return distance, need, delivered
+
+
+@pytest.mark.parametrize(("n", "m"), [(3, 4), (6, 7), (12, 5)])
+def test_oracle_assignment_matches_a_loop_on_random_states(n, m):
+    distance, need, delivered = _random_states(32, n, m, seed=n * m)
+    choice = assign_teams(distance, need, delivered)
+    for s in range(32):
+        expected = _greedy_reference(distance[s].tolist(), need[s].tolist(), delivered[s].tolist())
+        assert choice[s].tolist() == expected, s
+
+
+@pytest.mark.parametrize(("n", "m"), [(3, 6), (6, 10), (24, 40)])
+def test_oracle_never_leaves_an_object_short_while_idle_robots_exist(n, m):
+    """Every object has no robot or at least the robots it needs, and the robots beyond what
+    their objects need are too few to staff any object left without robots."""
+    distance, need, delivered = _random_states(256, n, m, seed=m)
+    choice = assign_teams(distance, need, delivered)  # [B, N]
+    count = torch.zeros(256, m, dtype=torch.int64).scatter_add(1, choice, torch.ones_like(choice))
+    left = ~delivered.all(-1)
+    assert not delivered.gather(1, choice)[left].any()  # never a delivered object
+    short = (count > 0) & (count < need)
+    assert not short.any()
+    surplus = (count - need).clamp_min(0).masked_fill(delivered | (count == 0), 0).sum(-1)
+    unstaffed_need = need.masked_fill(delivered | (count > 0), 10**6).amin(-1)  # [B]
+    assert (surplus < unstaffed_need).all()
+
+
+def test_oracle_sends_no_robot_to_an_object_it_cannot_move(make_env, set_state):
+    """Two robots: the 3 kg object next to both can never move, so both go to the 1 kg one (the
+    nearer robot as its team, the other joining it) rather than wait at the heavy one."""
+    env = make_env(n_robots=2, n_objects=2, action_mode="select")
+    td = set_state(
+        env,
+        robot_pos=[[3.0, 5.0], [3.4, 5.0]],
+        object_pos=[[3.2, 5.2], [7.0, 5.0]],
+        mass=[3.0, 1.0],
+    )
+    assert OraclePolicy()(td).get(ACTION)[0, :, 0].tolist() == [1, 1]
+
+
+def test_oracle_staffs_the_nearest_team_first(make_env, set_state):
+    """Three robots in a row: the 3 kg object among them is staffed by all three (its team is
+    assembled within 0.9 m) before the 1 kg object 3 m away from the nearest robot."""
+    env = make_env(n_robots=3, n_objects=2, action_mode="select")
+    td = set_state(
+        env,
+        robot_pos=[[3.0, 5.0], [3.5, 5.0], [4.0, 5.0]],
+        object_pos=[[3.2, 5.3], [7.0, 5.0]],
+        mass=[3.0, 1.0],
+    )
+    assert OraclePolicy()(td).get(ACTION)[0, :, 0].tolist() == [0, 0, 0]
+    # with the heavy object delivered, one robot (the nearest) carries the light one
+    delivered = set_state(env, delivered=[True, False])
+    assert OraclePolicy()(delivered).get(ACTION)[0, :, 0].tolist() == [1, 1, 1]
+
+
+def test_robots_needed_follows_the_capacity_rule():
+    mass = torch.tensor([[1.0, 3.0, 2.5, 0.5]])
+    assert robots_needed(mass, 1.0).tolist() == [[1, 3, 3, 1]]
+    assert robots_needed(mass, 1.5).tolist() == [[1, 2, 2, 1]]
+
+
+def test_oracle_finishes_the_nearest_deadlock_and_random_trials(make_env, set_state, run_policy):
+    env, td = _deadlock(make_env, set_state)
+    history = run_policy(env, OraclePolicy(), td, env.cfg.horizon)
+    assert history[-1].get(("next", "terminated")).all()
+    env = make_env(num_envs=32, n_robots=3, n_objects=4, action_mode="select", horizon=400)
+    history = run_policy(env, OraclePolicy(), env.reset(), env.cfg.horizon)
+    assert history[-1].get(("next", "terminated")).all()
+    for td in history:  # at no step is an object short of robots while it is selected
+        choice = td.get(ACTION)[..., 0]
+        need = robots_needed(td.get(("objects", "mass"))[..., 0], env.cfg.capacity)
+        count = torch.zeros_like(need).scatter_add(1, choice, torch.ones_like(choice))
+        assert not ((count > 0) & (count < need)).any()
 
 
 @pytest.mark.parametrize("name", sorted(SCRIPTED))

@@ -4,10 +4,13 @@ Nearest, One and Nearest-one act in the environment's ``"select"`` mode (the act
 index per robot, ``[B, N, 1]``). Handset acts in ``"priority"`` mode with SPEC §5's hand-set action
 and tests the priority mechanism end to end. Policies that remember something between steps keep
 it in the tensordict under their own key; ``step_mdp(keep_other=True)`` carries it to the next step
-and its absence means "first step of the episode".
+and its absence means "first step of the episode". Oracle (``"select"`` mode, [ours]) is the
+reference bound: a centralised assignment that reads the true masses.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from tensordict import TensorDictBase
@@ -19,6 +22,7 @@ ACTION = ("agents", "action")
 ROBOT_POS = ("agents", "position")
 OBJECT_POS = ("objects", "position")
 DELIVERED = ("objects", "delivered")
+MASS = ("objects", "mass")
 
 
 def _nearest(td: TensorDictBase) -> torch.Tensor:
@@ -185,11 +189,82 @@ class EagerHandsetPolicy(HandsetPolicy):
         return td.set(self.out_keys[0], torch.stack([*reference.unbind(-1), alpha, beta], -1))
 
 
+class OraclePolicy(TensorDictModuleBase):
+    """[ours] A centralised bound that knows every mass (``("objects", "mass")``, which no other
+    method sees). Each period it staffs the undelivered objects greedily, nearest team first:
+    an object's team is its ``need = ⌈mass / capacity⌉`` nearest unassigned robots, and of the
+    objects that the unassigned robots can still staff it takes the one whose team is assembled
+    soonest (the smallest distance of the team's farthest member), until no further object can be
+    staffed. The robots left over (too few for any unstaffed object) join the nearest staffed
+    object, so no robot ever waits at an object its team cannot move. Stateless: every period is
+    planned afresh from the current positions.
+    """
+
+    action_mode = "select"
+
+    def __init__(self, capacity: float = 1.0, generator: torch.Generator | None = None) -> None:
+        super().__init__()
+        self.capacity = capacity
+        self.in_keys = [ROBOT_POS, OBJECT_POS, DELIVERED, MASS]
+        self.out_keys = [ACTION]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        delivered = _delivered(td)
+        need = robots_needed(td.get(MASS).squeeze(-1), self.capacity)  # [B, M]
+        distance = squared_distances(td.get(ROBOT_POS), td.get(OBJECT_POS))  # [B, N, M]
+        return td.set(ACTION, assign_teams(distance.transpose(1, 2), need, delivered).unsqueeze(-1))
+
+
+def robots_needed(mass: torch.Tensor, capacity: float) -> torch.Tensor:
+    """Robots whose capacities together reach each mass, ⌈mass / capacity⌉ (the physics' "≥"
+    with its rounding margin). mass [B, M] (kg). Returns [B, M] int64."""
+    return torch.ceil(mass / capacity - 1e-6).clamp_min(1).to(torch.int64)
+
+
+def assign_teams(
+    distance: torch.Tensor, need: torch.Tensor, delivered: torch.Tensor
+) -> torch.Tensor:
+    """The oracle's assignment (:class:`OraclePolicy`): each robot's object, [B, N] int64.
+
+    distance [B, M, N]: object-to-robot distances (any increasing function of them); need [B, M]
+    int64 robots per object; delivered [B, M] bool. Greedy rounds, each staffing one object per
+    scenario, at most min(N, M) of them; no loop over scenarios.
+    """
+    batch, m, n = distance.shape
+    ranked, order = distance.sort(-1)  # robots nearest first, per object, [B, M, N]
+    free = torch.ones(batch, n, dtype=torch.bool, device=distance.device)
+    unstaffed = ~delivered
+    choice = torch.full((batch, n), -1, dtype=torch.int64, device=distance.device)
+    rows = torch.arange(batch, device=distance.device)
+    for _ in range(min(n, m)):
+        free_ranked = free.unsqueeze(1).expand(-1, m, -1).gather(2, order)  # [B, M, N]
+        count = free_ranked.cumsum(-1)  # free robots among the nearest k
+        # the team's last member: the need-th nearest free robot
+        last = free_ranked & (count == need.unsqueeze(-1))
+        cost = ranked.masked_fill(~last, math.inf).amin(-1)  # [B, M]
+        cost = cost.masked_fill(~unstaffed, math.inf)
+        best = cost.argmin(-1)  # [B]
+        staff = cost[rows, best].isfinite()  # [B]: some object could still be staffed
+        if not staff.any():
+            break
+        team_ranked = free_ranked[rows, best] & (count[rows, best] <= need[rows, best, None])
+        team = torch.zeros_like(free).scatter(1, order[rows, best], team_ranked) & staff[:, None]
+        choice = torch.where(team, best[:, None], choice)
+        free &= ~team
+        unstaffed[rows, best] &= ~staff
+    # leftovers join the nearest staffed object (or, with none, the nearest undelivered one)
+    staffed = ~unstaffed & ~delivered
+    targets = torch.where(staffed.any(-1, keepdim=True), staffed, ~delivered)  # [B, M]
+    nearest = distance.masked_fill(~targets.unsqueeze(-1), math.inf).argmin(1)  # [B, N]
+    return torch.where(choice >= 0, choice, nearest)
+
+
 SCRIPTED = {
     "nearest": NearestPolicy,
     "one": OnePolicy,
     "nearest_one": NearestOnePolicy,
     "handset": HandsetPolicy,
     "eager_handset": EagerHandsetPolicy,
+    "oracle": OraclePolicy,
 }
 """Scripted policies by the ``policy`` name a method config gives."""
