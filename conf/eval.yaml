@@ -1,6 +1,7 @@
 # mtorch-eval: methods x grids x trials. Fields: mtorch/config.py (EvalConfig).
 #   mtorch-eval methods=[nearest,nearest_one] trials=20
 #   mtorch-eval grid@grids.B=train_cell            # swap a grid for another
+#   mtorch-eval +grid@grids.C=c                    # add grid C, large teams (not in the default)
 defaults:
   - eval_schema
   - env: transport
@@ -21,7 +22,7 @@ defaults:
 
 env:
   horizon: 600
-methods: [nearest, one, nearest_one, handset]
+methods: [nearest, one, nearest_one, handset, oracle]
 
 hydra:
   run:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mtorch.eval import figures
+from mtorch.eval import figures, stats
 from mtorch.eval.tables import write_results
 from mtorch.eval.training import final_returns
 from mtorch.io import atomic_write, atomic_write_text
@@ -153,8 +153,11 @@ def _grid_table(rows: pd.DataFrame, index: list[str]) -> pd.DataFrame:
 def best_cells(mean: pd.DataFrame) -> pd.DataFrame:
     """Boolean frame like ``mean`` (columns (method, SR|TT)): per row the highest SR, and the
     lowest TT among the methods with SR = 1 (the study's "fastest among fully successful"),
-    falling back to the lowest TT of all methods when none has SR = 1. Ties are all bold."""
+    falling back to the lowest TT of all methods when none has SR = 1. Ties are all bold; a
+    reference (:data:`~mtorch.eval.stats.REFERENCES`, the oracle) never is."""
     sr, tt = mean.xs("SR", axis=1, level="metric"), mean.xs("TT", axis=1, level="metric")
+    references = [m for m in sr.columns if m in stats.REFERENCES]  # shown, never best
+    sr, tt = sr.drop(columns=references), tt.drop(columns=references)
     best_sr = sr.eq(sr.max(axis=1), axis=0) & sr.notna()
     candidates = tt.where(np.isclose(sr.to_numpy(dtype=float), 1.0))
     nobody = candidates.isna().all(axis=1)  # no method fully successful: fastest of all
@@ -355,11 +358,14 @@ def write_report(
     out_dir: Path,
     curves: pd.DataFrame | None = None,
     episode: dict | None = None,
+    trials: pd.DataFrame | None = None,
 ) -> dict[str, Path]:
     """Write the whole report into ``out_dir`` and return every file by its path relative to it.
 
     Tables: ``results.csv|md|tex`` (tidy, :func:`~mtorch.eval.tables.write_results`),
-    ``aggregate.csv|md`` (:func:`aggregate`), the study tables (:func:`write_tables`). Figures under
+    ``aggregate.csv|md`` (:func:`aggregate`), the study tables (:func:`write_tables`), and what
+    :func:`~mtorch.eval.stats.write_stats` can make: the oracle gap, grid C's table, and with
+    ``trials`` (``trials.csv`` of ``per_trial=true``) the paired table. Figures under
     ``figures/`` as PNG and PDF: SR and TT against M (grid A) and against P (grid B) when those
     grids are in ``results``; training curves, with ``training_curves.csv`` and the final returns
     ``training_returns.csv|md``, when ``curves`` (tidy, from
@@ -376,6 +382,8 @@ def write_report(
     )
     paths.append(atomic_write_text(out_dir / "aggregate.md", _aggregate_markdown(agg)))
     paths += write_tables(study_tables(agg), out_dir)
+    # the oracle gap, the paired table against Nearest-one (``trials``: trials.csv) and grid C
+    paths += stats.write_stats(results, out_dir, trials)
     fig_dir = out_dir / "figures"
     grids = set(agg["grid"])
     if "A" in grids:
