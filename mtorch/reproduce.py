@@ -29,7 +29,7 @@ from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write, atomic_write_text
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
-ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset", "eager_handset"]
+ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset", "eager_handset", "oracle"]
 
 
 @dataclass
