@@ -20,6 +20,7 @@ from matplotlib.lines import Line2D
 from tensordict.nn import TensorDictModuleBase
 
 from mtorch.envs.transport import TransportConfig, TransportEnv, advance
+from mtorch.eval.stats import REFERENCES
 from mtorch.io import atomic_write
 
 FORMATS = ("png", "pdf")
@@ -137,6 +138,14 @@ def _aggregated(frame: pd.DataFrame) -> pd.DataFrame:
 X_LABELS = {"M": "M (objects)", "P": "P (probability an object is heavy)"}
 
 
+def _line_style(method: str, colour) -> dict:
+    """A method's line in the SR/TT figures: its colour with markers, or, for a reference (the
+    oracle, which sees the masses), dashed black and labelled as the reference."""
+    if method in REFERENCES:
+        return {"color": "k", "marker": "", "linestyle": "--", "label": f"{method} (reference)"}
+    return {"color": colour, "marker": "o", "label": method}
+
+
 def _sr_tt_vs(
     agg: pd.DataFrame, grid: str, x: str, by: str, out_dir: Path, name: str
 ) -> list[Path]:
@@ -157,11 +166,9 @@ def _sr_tt_vs(
                     line[x] + dodge[k],
                     line[metric],
                     yerr=line[f"{metric}_ci"].fillna(0.0),
-                    color=colour,
-                    marker="o",
+                    **_line_style(method, colour),
                     markersize=4,
                     capsize=3,
-                    label=method,
                 )
         title = f"{by} = {panel}" if by != "cell" else panel
         axes[0, col].set(
