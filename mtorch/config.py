@@ -82,6 +82,33 @@ class GridConfig:
         """Every (N, M, P) of the grid, in order."""
         return list(itertools.product(self.n_robots, self.n_objects, self.heavy_prob))
 
+    def check(self, prefix: str, env: TransportConfig) -> None:
+        """Raise a ValueError naming ``<prefix>.<axis>`` (the key as typed, e.g. ``grids.A``)
+        for an empty axis, a value out of range, or a cell that is not a valid task with
+        ``env``'s other fields."""
+        for axis in GRID_AXES:
+            values = getattr(self, axis)
+            if not values:
+                raise ValueError(f"{prefix}.{axis}=[] is empty: give at least one value")
+            for value in values:
+                if axis == "heavy_prob":
+                    ok, why = not isinstance(value, bool) and 0.0 <= value <= 1.0, "in [0, 1]"
+                else:
+                    ok, why = type(value) is int and value >= 1, "integers >= 1"
+                if not ok:
+                    raise ValueError(f"{prefix}.{axis}={values!r}: {value!r}; values must be {why}")
+        for n, m, p in self.cells():
+            try:
+                dataclasses.replace(env, n_robots=n, n_objects=m, heavy_prob=p)
+            except ValueError as error:
+                raise ValueError(f"{prefix}: cell (N, M, P) = ({n}, {m}, {p}): {error}") from None
+
+
+ACTIONS = ("mean", "sample")
+"""How ``mtorch-eval`` lets a learned policy act (EvalConfig.action)."""
+GRID_AXES = ("n_robots", "n_objects", "heavy_prob")
+"""The env fields an evaluation grid sets per cell."""
+
 
 @dataclass
 class EvalConfig:
@@ -114,17 +141,37 @@ class EvalConfig:
     per_trial: bool = False
     """Also write ``trials.csv``: one row per trial (success, completion and parallel time,
     returns), for paired comparisons of methods on the same trials."""
+    action: str = "mean"
+    """How a learned policy acts: "mean", its deterministic action (torchrl's
+    ExplorationType.DETERMINISTIC: the mode or mean of its distribution), or "sample", actions
+    drawn from it (ExplorationType.RANDOM), from a stream seeded by ``seed``, the cell and the
+    training seed, so a run is reproducible. Every results row names it (column ``action``)."""
+    allow_method_mismatch: bool = False
+    """Evaluate a checkpoint even when the method it was trained as (its stored variant flags)
+    is not the method it is evaluated as."""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ValueError(f"trials={self.trials!r} must be >= 1")
         if self.jobs < 1 or self.threads < 1:
             raise ValueError(f"jobs={self.jobs!r} and threads={self.threads!r} must be >= 1")
+        if self.action not in ACTIONS:
+            raise ValueError(f"action={self.action!r} must be one of {ACTIONS}")
         unknown = [m for m in self.methods if m not in self.method_defs]
         if unknown:
             raise ValueError(f"methods={unknown} unknown; known: {sorted(self.method_defs)}")
         if not self.grids:
             raise ValueError("grids is empty: give at least one grid of cells")
+        example = next(iter(self.grids))
+        for axis in GRID_AXES:  # the grids set these per cell: a value here would be ignored
+            value, default = getattr(self.env, axis), TransportConfig.__dataclass_fields__[axis]
+            if value != default.default:
+                raise ValueError(
+                    f"env.{axis}={value!r}: mtorch-eval takes N, M and P from the grids, "
+                    f"so override the grid instead, e.g. grids.{example}.{axis}=[{value}]"
+                )
+        for name, grid in self.grids.items():
+            grid.check(f"grids.{name}", self.env)
 
 
 @dataclass
@@ -276,6 +323,95 @@ class AlgoConfig:
 
 
 @dataclass
+class PPOConfig:
+    """MAPPO / IPPO from torchrl parts (mtorch/algos/ppo.py): the structured policy trained
+    on-policy from scratch, with no expert anywhere in it [ours]."""
+
+    name: str = "mappo"
+    """"mappo": a centralised value over every robot's observation; "ippo": each robot's own."""
+    num_envs: int = 256
+    """Scenarios collected in parallel (one batched env)."""
+    rollout_steps: int = 64
+    """Env steps per scenario in each collected batch (frames per batch = num_envs x this)."""
+    total_frames: int = 30_000_000
+    """Frames (scenario steps) to collect; the study's budget is 3e7."""
+    epochs: int = 4
+    """Passes of PPO over each collected batch."""
+    minibatch_size: int = 4096
+    """Transitions (scenario steps, all robots) per optimiser step."""
+    lr: float = 3e-4
+    """Adam learning rate, actor and value."""
+    lr_end: float = 3e-4
+    """Learning rate at the end of the budget (linear schedule); lr keeps it constant."""
+    gamma: float = 0.99
+    """Discount."""
+    gae_lambda: float = 0.95
+    """λ of generalised advantage estimation (torchrl GAE; truncated episodes bootstrap)."""
+    clip_epsilon: float = 0.2
+    """PPO ratio clip."""
+    clip_value: bool = True
+    """Clip the value targets' change to clip_epsilon around the collected values."""
+    entropy_coef: float = 0.01
+    """Entropy bonus at the start."""
+    entropy_coef_end: float = 0.001
+    """Entropy bonus at the end of the budget (linear schedule)."""
+    critic_coef: float = 0.5
+    """Weight of the value loss."""
+    normalize_advantage: bool = True
+    """Standardise advantages per minibatch."""
+    max_grad_norm: float = 1.0
+    """Gradient clipping norm."""
+    depth: int = 4
+    """Hidden layers, actor and value."""
+    num_cells: int = 64
+    """Units per hidden layer."""
+    activation: str = "tanh"
+    """Hidden activation, actor and value: tanh or relu."""
+    gates: str = "bernoulli"
+    """Send/listen gates: "bernoulli" draws 0 or 1; "continuous" draws Beta values the env
+    thresholds at 0.5 (SPEC §2)."""
+    critic_state: bool = False
+    """The value also sees the env state (all priorities, object positions, velocities,
+    delivery flags and masses) [ours]; the actor never does."""
+
+    def __post_init__(self) -> None:
+        if self.name not in ("mappo", "ippo"):
+            raise ValueError(f"algo.name={self.name!r} must be mappo or ippo")
+        for name in ("num_envs", "rollout_steps", "epochs", "minibatch_size", "depth"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")
+        if self.num_cells < 1 or self.total_frames < 0:
+            raise ValueError(
+                f"algo.num_cells={self.num_cells!r} must be >= 1 and "
+                f"algo.total_frames={self.total_frames!r} >= 0"
+            )
+        for name in ("lr", "lr_end", "clip_epsilon", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be > 0")
+        for name in ("gamma", "gae_lambda"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be in [0, 1]")
+        for name in ("entropy_coef", "entropy_coef_end", "critic_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"algo.activation={self.activation!r} must be tanh or relu")
+        if self.gates not in ("bernoulli", "continuous"):
+            raise ValueError(f"algo.gates={self.gates!r} must be bernoulli or continuous")
+
+    @property
+    def frames_per_batch(self) -> int:
+        """Frames in one collected batch."""
+        return self.num_envs * self.rollout_steps
+
+    def schedule(self, frames: int) -> tuple[float, float]:
+        """(learning rate, entropy coefficient) after ``frames`` frames: linear over the budget."""
+        done = min(frames / max(self.total_frames, 1), 1.0)
+        lr = self.lr + (self.lr_end - self.lr) * done
+        return lr, self.entropy_coef + (self.entropy_coef_end - self.entropy_coef) * done
+
+
+@dataclass
 class TrainConfig:
     """``mtorch-train``: one method, one seed."""
 
@@ -283,8 +419,9 @@ class TrainConfig:
     """Training task (SPEC: N=3, M=6, K=2, P=0.5, 150-step episodes)."""
     method: MethodConfig = field(default_factory=MethodConfig)
     """Which learned variant (ours, local, nocom, nodynamics)."""
-    algo: AlgoConfig = field(default_factory=AlgoConfig)
-    """MADDPG hyperparameters."""
+    algo: Any = None
+    """The learning algorithm and its hyperparameters: AlgoConfig (MADDPG, with its warm start
+    and ES phases) or PPOConfig (MAPPO / IPPO), chosen with ``algo=...`` (conf/algo/)."""
     seed: int = 0
     """Seed of everything random in the run."""
     device: str = "cpu"
@@ -309,6 +446,8 @@ class TrainConfig:
     """Torch intra-op threads; 0 keeps torch's default (all cores)."""
 
     def __post_init__(self) -> None:
+        if self.algo is None:  # Hydra's defaults always choose one; MADDPG for plain Python
+            self.algo = AlgoConfig()
         if self.method.policy != "learned":
             raise ValueError(f"method.policy={self.method.policy!r}: only learned methods train")
         if self.logger not in ("csv", "tensorboard", "wandb"):
@@ -326,6 +465,7 @@ def register_configs() -> None:
     cs.store(name="eval_schema", node=EvalConfig)
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(group="algo", name="algo_schema", node=AlgoConfig)
+    cs.store(group="algo", name="ppo_schema", node=PPOConfig)
     cs.store(group="env", name="transport_schema", node=TransportConfig)
     cs.store(group="method", name="method_schema", node=MethodConfig)
 
@@ -342,6 +482,8 @@ def to_typed(cfg: DictConfig, schema: type) -> Any:
 def _reject_unknown(node: Any, schema: Any, prefix: str) -> None:
     if isinstance(node, ListConfig) or not isinstance(node, DictConfig):
         return
+    if schema is Any:  # a field that takes one of several schemas (TrainConfig.algo)
+        schema = OmegaConf.get_type(node)
     if dataclasses.is_dataclass(schema):
         hints = typing.get_type_hints(schema)  # field name -> resolved type
         for key in node:

@@ -21,7 +21,7 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -33,7 +33,8 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
-from mtorch.config import CONF_DIR, TrainConfig, register_configs, to_typed
+from mtorch.algos import ppo
+from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
 from mtorch.es import EvolutionStrategies
 from mtorch.eval.evaluate import evaluate_cell
@@ -58,6 +59,130 @@ STORED_KEYS = [  # what a transition keeps in the replay buffer
 
 
 def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
+    """Train ``cfg.method`` with ``cfg.algo``; returns the final metrics (``train/…``,
+    ``eval/…``)."""
+    if isinstance(cfg.algo, PPOConfig):
+        return _train_iterations(cfg, Path(output_dir))
+    return _train_maddpg(cfg, output_dir)
+
+
+def _train_iterations(cfg: TrainConfig, output_dir: Path) -> dict[str, float]:
+    """The driver of an algorithm behind mtorch/algos' interface: iterate, log, evaluate on
+    held-out trials (``best.pt``), checkpoint (``last.pt``) and resume exactly."""
+    algo = cfg.algo
+    ckpt_dir = output_dir / "checkpoints"
+
+    # -- seeding ---------------------------------------------------------------------------
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    env_cfg = cfg.method.env_config(cfg.env)
+
+    # -- environments and modules ------------------------------------------------------------
+    env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=cfg.device, seed=cfg.seed)
+    actor, architecture = ppo.make_actor(env, algo)
+    actor = actor.to(cfg.device)
+    learner = ppo.PPO(algo, env, actor, cfg.device)
+
+    # -- resume ------------------------------------------------------------------------------
+    counters = {"iterations": 0, "last_eval": 0, "last_checkpoint": 0, "wall_time": 0.0}
+    if cfg.resume and (ckpt_dir / "last.pt").is_file():
+        saved = _load(ckpt_dir / "last.pt", cfg.device)
+        actor.load_state_dict(saved["actor"])
+        learner.load_state_dict(saved["algorithm"])
+        env.restore(_snapshot_from_plain(saved["env"], env))
+        counters = saved["counters"]
+        learner.start()
+        torch.set_rng_state(saved["rng"])
+    else:
+        learner.start()
+
+    # -- logging ---------------------------------------------------------------------------
+    logger = _make_logger(cfg, output_dir)
+    bar = tqdm(
+        total=algo.total_frames,
+        initial=learner.frames,
+        unit="frame",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+        mininterval=10.0,
+    )
+    metrics: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def save() -> None:
+        payload = {
+            **_actor_payload(actor, cfg, env_cfg, architecture),
+            "algorithm": learner.state_dict(),
+            "env": _snapshot_to_plain(env.snapshot()),
+            "counters": dict(counters),
+            "rng": torch.get_rng_state(),
+        }
+        atomic_write(ckpt_dir / "last.pt", lambda tmp: torch.save(payload, tmp))
+
+    # -- loop ------------------------------------------------------------------------------
+    while not learner.done():
+        frames_before = learner.frames
+        metrics.update(learner.step())
+        counters["iterations"] += 1
+        frames = learner.frames
+        elapsed = counters["wall_time"] + time.perf_counter() - clock
+        metrics["train/frames_per_s"] = frames / max(elapsed, 1e-9)
+        for name, value in metrics.items():
+            logger.log_scalar(name, value, step=frames)
+        if frames - counters["last_eval"] >= cfg.eval_every:
+            counters["last_eval"] = frames
+            evaluation = _evaluate(actor, cfg, env_cfg)
+            for name, value in evaluation.items():
+                logger.log_scalar(name, value, step=frames)
+            bar.set_postfix(SR=evaluation["eval/SR"], TT=evaluation["eval/TT"], refresh=False)
+            _keep_best(
+                evaluation,
+                counters,
+                frames,
+                ckpt_dir / "best.pt",
+                actor,
+                cfg,
+                env_cfg,
+                architecture,
+            )
+        bar.update(frames - frames_before)
+        bar.set_description(
+            f"R1={metrics.get('train/R1', math.nan):.2f} "
+            f"R2={metrics.get('train/R2', math.nan):.1f}",
+            refresh=False,
+        )
+        if learner.done() or frames - counters["last_checkpoint"] >= cfg.checkpoint_every:
+            counters["last_checkpoint"] = frames
+            clock, counters["wall_time"] = time.perf_counter(), elapsed
+            save()
+    learner.close()
+    bar.close()
+    if not (ckpt_dir / "last.pt").is_file():
+        save()
+
+    # -- final evaluation ----------------------------------------------------------------------
+    evaluation = _evaluate(actor, cfg, env_cfg)
+    for name, value in evaluation.items():
+        logger.log_scalar(name, value, step=learner.frames)
+    metrics.update(evaluation)
+    _keep_best(
+        evaluation,
+        counters,
+        learner.frames,
+        ckpt_dir / "best.pt",
+        actor,
+        cfg,
+        env_cfg,
+        architecture,
+    )
+    _save_actor(ckpt_dir / "actor.pt", actor, cfg, env_cfg, architecture)
+    metrics.update({f"best/{k.split('/')[-1]}": v for k, v in counters["best"].items()})
+    metrics["train/frames"] = learner.frames
+    return metrics
+
+
+def _train_maddpg(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     """Train ``cfg.method`` with MADDPG; returns the final metrics (``train/…``, ``eval/…``)."""
     output_dir = Path(output_dir)
     algo = cfg.algo
@@ -176,12 +301,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         torch.set_rng_state(rng_state)
 
     # -- logging ---------------------------------------------------------------------------
-    logger = get_logger(
-        cfg.logger,
-        logger_name=str(output_dir),
-        experiment_name="train",
-        wandb_kwargs={"config": OmegaConf.to_container(OmegaConf.structured(cfg))},
-    )
+    logger = _make_logger(cfg, output_dir)
     bar = tqdm(
         total=algo.total_frames,
         initial=counters["frames"],
@@ -255,7 +375,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
             for name, value in evaluation.items():
                 logger.log_scalar(name, value, step=counters["frames"])
             bar.set_postfix(SR=evaluation["eval/SR"], TT=evaluation["eval/TT"], refresh=False)
-            _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
+            _keep_best(
+                evaluation, counters, counters["frames"], ckpt_dir / "best.pt", actor, cfg, env_cfg
+            )
         bar.update(data.numel())
         bar.set_description(
             f"R1={metrics.get('train/R1', math.nan):.2f} "
@@ -295,7 +417,9 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         for name, value in evaluation.items():
             logger.log_scalar(name, value, step=counters["frames"])
         metrics.update(evaluation)
-        _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
+        _keep_best(
+            evaluation, counters, counters["frames"], ckpt_dir / "best.pt", actor, cfg, env_cfg
+        )
     if algo.es_iterations:
         metrics.update(_evolve(actor, cfg, env_cfg, ckpt_dir, logger, counters))
     _save_actor(ckpt_dir / "actor.pt", actor, cfg, env_cfg)
@@ -357,7 +481,9 @@ def _evolve(actor, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters: 
             evaluation = _evaluate(actor, cfg, env_cfg)
             for name, value in evaluation.items():
                 logger.log_scalar(name, value, step=counters["frames"] + counters["es_frames"])
-            _keep_best(evaluation, counters, ckpt_dir / "best.pt", actor, cfg, env_cfg)
+            _keep_best(
+                evaluation, counters, counters["frames"], ckpt_dir / "best.pt", actor, cfg, env_cfg
+            )
         atomic_write(
             path, lambda tmp: torch.save({"es": es.state_dict(), "counters": counters}, tmp)
         )
@@ -412,16 +538,25 @@ def _imitation_loss(actor, batch: TensorDictBase, action_key, action_margin) -> 
     return torch.nn.functional.mse_loss(predicted, target)
 
 
-def _keep_best(evaluation: dict, counters: dict, path: Path, actor, cfg, env_cfg) -> None:
+def _keep_best(
+    evaluation: dict,
+    counters: dict,
+    frames: int,
+    path: Path,
+    actor,
+    cfg,
+    env_cfg,
+    architecture=None,
+) -> None:
     """Save the actor to ``path`` when ``evaluation`` beats the best so far (``_better``)."""
     if _better(evaluation, counters.get("best")):
         counters["best"] = {
             "eval/SR": evaluation["eval/SR"],
             "eval/TT": evaluation["eval/TT"],
-            "frames": counters["frames"],
+            "frames": frames,
             "es_iterations": counters.get("es_iterations", 0),
         }
-        _save_actor(path, actor, cfg, env_cfg)
+        _save_actor(path, actor, cfg, env_cfg, architecture)
 
 
 def _better(evaluation: dict, best: dict | None) -> bool:
@@ -479,21 +614,25 @@ def _evaluate(actor, cfg: TrainConfig, env_cfg) -> dict[str, float]:
     return {f"eval/{k}": v for k, v in result.items()}
 
 
-def _actor_payload(actor, cfg: TrainConfig, env_cfg) -> dict:
-    return {
-        "actor": actor.state_dict(),
-        "signature": observation_signature(env_cfg),
-        "architecture": {
+def _actor_payload(actor, cfg: TrainConfig, env_cfg, architecture: dict | None = None) -> dict:
+    """What rebuilds the actor anywhere (mtorch.modules.actor.load_actor): its weights, the
+    observation layout it reads, its architecture, and the run's resolved config."""
+    if architecture is None:  # MADDPG's deterministic actor
+        architecture = {
             "depth": cfg.algo.depth,
             "num_cells": cfg.algo.num_cells,
             "action_margin": cfg.algo.action_margin,
-        },
+        }
+    return {
+        "actor": actor.state_dict(),
+        "signature": observation_signature(env_cfg),
+        "architecture": architecture,
         "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
     }
 
 
-def _save_actor(path: Path, actor, cfg: TrainConfig, env_cfg) -> None:
-    payload = _actor_payload(actor, cfg, env_cfg)
+def _save_actor(path: Path, actor, cfg: TrainConfig, env_cfg, architecture=None) -> None:
+    payload = _actor_payload(actor, cfg, env_cfg, architecture)
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
@@ -524,10 +663,39 @@ def _save_checkpoint(ckpt_dir, cfg, env, actor, loss, noise, optimisers, to_buff
     atomic_write(ckpt_dir / "last.pt", lambda tmp: torch.save(payload, tmp))
 
 
+def _make_logger(cfg: TrainConfig, output_dir: Path):
+    return get_logger(
+        cfg.logger,
+        logger_name=str(output_dir),
+        experiment_name="train",
+        wandb_kwargs={"config": OmegaConf.to_container(OmegaConf.structured(cfg))},
+    )
+
+
+def _load(path: Path, device: str) -> dict:
+    """A checkpoint of tensors and plain data, refusing anything that would run code."""
+    return torch.load(path, map_location=device, weights_only=True)
+
+
+def _snapshot_to_plain(snapshot: dict) -> dict:
+    """The env's snapshot as tensors and dicts only (loadable with ``weights_only=True``)."""
+    return {"state": snapshot["state"].to_dict(), "rng": snapshot["rng"]}
+
+
+def _snapshot_from_plain(plain: dict, env: TransportEnv) -> dict:
+    state = TensorDict(plain["state"], batch_size=[env.num_envs], device=env.device)
+    return {"state": state, "rng": plain["rng"]}
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
-def main(cfg: DictConfig) -> None:
+def main(cfg: DictConfig) -> float:
+    """Train; return the held-out cost with failures counted, which a sweeper minimises."""
+    from mtorch.search import objective  # the cost's formula: mtorch/search.py
+
     metrics = train(to_typed(cfg, TrainConfig), Path(HydraConfig.get().runtime.output_dir))
-    print(" ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+    cost = objective(metrics)
+    print(" ".join(f"{k}={v:.4g}" for k, v in {**metrics, "eval/cost": cost}.items()))
+    return cost
 
 
 if __name__ == "__main__":

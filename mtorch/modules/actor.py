@@ -181,9 +181,14 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     saved = torch.load(path, map_location=device, weights_only=False)
     check_signature(saved["signature"], env_cfg, path)
     env = TransportEnv(env_cfg, num_envs=1, device=device)
-    # checkpoints older than action_margin get make_actor's default, 0: the range they had
-    actor = make_actor(env, **saved.get("architecture", {})).to(device)
-    actor.load_state_dict(saved["actor"])
+    architecture = dict(saved.get("architecture", {}))
+    if architecture.pop("kind", "deterministic") == "stochastic":  # trained on-policy (PPO)
+        from mtorch.modules.policy import make_stochastic_actor
+
+        actor = make_stochastic_actor(env, **architecture)
+    else:  # checkpoints older than action_margin get make_actor's default, 0: the range they had
+        actor = make_actor(env, **architecture)
+    actor.to(device).load_state_dict(saved["actor"])
     return actor.eval()
 
 

@@ -1,0 +1,58 @@
+"""What every on-line algorithm does with a collected batch: per-robot done flags for the
+multi-agent losses, and the returns of the episodes that ended in it."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from mtorch.envs import TransportEnv
+
+
+def with_agent_done(data: TensorDictBase, env: TransportEnv) -> TensorDictBase:
+    """Copy the root done flags into the agents group, shaped like the per-robot reward, as the
+    multi-agent losses read reward and done from the same group."""
+    shape = data.get(("next", *env.reward_key)).shape
+    for key in ("done", "terminated"):
+        data.set(("next", "agents", key), data.get(("next", key)).unsqueeze(-1).expand(shape))
+    return data
+
+
+class EpisodeReturns:
+    """Running R1 and R2 of each scenario across collected batches, and the mean R1, R2,
+    delivered fraction and success of the episodes that end in a batch."""
+
+    def __init__(self, num_envs: int, device) -> None:
+        self.sums = torch.zeros(num_envs, 2, device=device)  # running R1, R2
+
+    def update(self, data: TensorDictBase) -> dict[str, float]:
+        """``data`` [num_envs, T]; returns ``train/R1`` etc. and ``train/episodes`` (the number
+        that ended), or ``{}`` when none ended."""
+        r1 = data.get(("next", "info", "r1")).squeeze(-1)  # [B, T]
+        r2 = data.get(("next", "info", "r2")).squeeze(-1)
+        done = data.get(("next", "done")).squeeze(-1)
+        terminated = data.get(("next", "terminated")).squeeze(-1)
+        delivered = data.get(("next", "objects", "delivered")).squeeze(-1).float().mean(-1)
+        # running sums along T: the return so far of each step's episode, reset after each end
+        steps = torch.stack([r1, r2], -1)  # [B, T, 2]
+        ended = {"R1": [], "R2": [], "delivered": [], "success": []}
+        for t in range(done.shape[1]):  # over the steps of the batch, vectorised over scenarios
+            self.sums += steps[:, t]
+            finished = done[:, t]
+            if finished.any():
+                ended["R1"].append(self.sums[finished, 0])
+                ended["R2"].append(self.sums[finished, 1])
+                ended["delivered"].append(delivered[finished, t])
+                ended["success"].append(terminated[finished, t].float())
+                self.sums[finished] = 0.0
+        if not ended["R1"]:
+            return {}
+        stats = {f"train/{k}": torch.cat(v).mean().item() for k, v in ended.items()}
+        stats["train/episodes"] = float(sum(len(v) for v in ended["R1"]))
+        return stats
+
+    def state_dict(self) -> dict:
+        return {"sums": self.sums.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.sums.copy_(state["sums"])

@@ -1,0 +1,168 @@
+"""The stochastic pieces of on-policy training (mtorch/algos/ppo.py): a shared actor whose head
+draws the structured action a_i = (c_i, α_i, β_i) (SPEC §2), and the state-value critic.
+
+The references c ∈ [0, 1]^K are Beta-distributed (bounded, like the action, with no squashing
+Jacobian). The send/listen gates are either Bernoulli draws of 0 or 1 (``gates="bernoulli"``) or
+Beta-distributed values that the env thresholds at 0.5 (``gates="continuous"``, SPEC §2 read
+literally). The deterministic action (``ExplorationType.DETERMINISTIC``, what evaluation uses by
+default) is the Beta mean and the more likely gate.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import distributions as D
+from torch import nn
+from torchrl.envs import EnvBase
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor
+
+from mtorch.envs import TransportConfig
+from mtorch.modules.actor import GLOBAL_STATE, OBS, PARAM, CriticInput, ObservationScale
+
+GATES = ("bernoulli", "continuous")
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+VALUE = ("agents", "state_value")
+LOG_PROB = ("agents", "action_log_prob")
+_EDGE = 1e-6  # Beta log-densities are evaluated this far inside [0, 1]
+
+
+class StructuredAction(D.Distribution):
+    """Independent Beta references (and Beta or Bernoulli gates) over the last axis of the action.
+
+    ``param`` [*B, N, P] is the network output: two concentration logits per Beta dimension, then
+    one logit per Bernoulli gate. ``n_beta`` dimensions are Beta, the remaining ``n_bernoulli``
+    (0 or 2) are Bernoulli. ``log_prob`` and ``entropy`` sum over the action's dimensions, so they
+    are per robot, [*B, N].
+    """
+
+    arg_constraints: dict = {}
+    has_rsample = False
+
+    def __init__(self, param: torch.Tensor, n_beta: int, n_bernoulli: int) -> None:
+        concentration = 1.0 + nn.functional.softplus(param[..., : 2 * n_beta])
+        self.beta = D.Beta(concentration[..., :n_beta], concentration[..., n_beta:])
+        self.gate = D.Bernoulli(logits=param[..., 2 * n_beta :]) if n_bernoulli else None
+        self.n_beta = n_beta
+        super().__init__(param.shape[:-1], validate_args=False)
+
+    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        parts = [self.beta.sample(sample_shape)]
+        if self.gate is not None:
+            parts.append(self.gate.sample(sample_shape))
+        return torch.cat(parts, -1)
+
+    def log_prob(self, action: torch.Tensor) -> torch.Tensor:
+        x = action[..., : self.n_beta].clamp(_EDGE, 1 - _EDGE)
+        log_prob = self.beta.log_prob(x).sum(-1)
+        if self.gate is not None:
+            log_prob = log_prob + self.gate.log_prob(action[..., self.n_beta :]).sum(-1)
+        return log_prob
+
+    def entropy(self) -> torch.Tensor:
+        entropy = self.beta.entropy().sum(-1)
+        if self.gate is not None:
+            entropy = entropy + self.gate.entropy().sum(-1)
+        return entropy
+
+    @property
+    def deterministic_sample(self) -> torch.Tensor:
+        parts = [self.beta.mean]
+        if self.gate is not None:
+            parts.append((self.gate.logits > 0).to(self.beta.mean.dtype))
+        return torch.cat(parts, -1)
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return self.deterministic_sample
+
+
+def head_sizes(action_dim: int, gates: str) -> tuple[int, int]:
+    """(Beta dimensions, Bernoulli dimensions) of an action of width K + 2."""
+    if gates not in GATES:
+        raise ValueError(f"algo.gates={gates!r} must be one of {GATES}")
+    return (action_dim - 2, 2) if gates == "bernoulli" else (action_dim, 0)
+
+
+def make_stochastic_actor(
+    env: EnvBase,
+    depth: int = 4,
+    num_cells: int = 64,
+    gates: str = "bernoulli",
+    activation: str = "tanh",
+) -> ProbabilisticActor:
+    """π(a_i | o_i): one MultiAgentMLP shared by every robot, with the :class:`StructuredAction`
+    head. Writes the action and its log-probability (``LOG_PROB``, [*B, N])."""
+    cfg: TransportConfig = env.cfg
+    obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
+    action_spec = env.full_action_spec_unbatched[env.action_key]
+    n_beta, n_bernoulli = head_sizes(action_spec.shape[-1], gates)
+    net = nn.Sequential(
+        ObservationScale(cfg),
+        MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=2 * n_beta + n_bernoulli,
+            n_agents=cfg.n_robots,
+            centralized=False,
+            share_params=True,
+            depth=depth,
+            num_cells=num_cells,
+            activation_class=ACTIVATIONS[activation],
+        ),
+    )
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[OBS], out_keys=[PARAM]),
+        in_keys={"param": PARAM},
+        out_keys=[env.action_key],
+        spec=action_spec,
+        distribution_class=StructuredAction,
+        distribution_kwargs={"n_beta": n_beta, "n_bernoulli": n_bernoulli},
+        return_log_prob=True,
+        log_prob_key=LOG_PROB,
+    )
+
+
+class ValueInput(CriticInput):
+    """Per robot: its scaled observation; with global state, followed by the env state of
+    ``GLOBAL_STATE`` (every priority, object position, velocity, delivery flag and mass). The
+    critic's input of MADDPG without the action."""
+
+    def forward(self, obs: torch.Tensor, *state: torch.Tensor) -> torch.Tensor:
+        return super().forward(obs, obs[..., :0], *state)  # an empty action
+
+
+def make_value(
+    env: EnvBase,
+    depth: int = 4,
+    num_cells: int = 64,
+    centralised: bool = True,
+    global_state: bool = False,
+    activation: str = "tanh",
+) -> TensorDictSequential:
+    """V(s) per robot, written to ``VALUE`` [*B, N, 1]: a centralised MultiAgentMLP over every
+    robot's observation (MAPPO) or each robot's own (IPPO); with ``global_state`` also the env
+    state, which training may see even though the actor never does [ours]."""
+    cfg: TransportConfig = env.cfg
+    obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
+    inputs = obs_dim + (CriticInput.global_size(cfg) if global_state else 0)
+    state_keys = GLOBAL_STATE if global_state else []
+    value_in = ("agents", "value_input")
+    return TensorDictSequential(
+        TensorDictModule(
+            ValueInput(cfg, global_state), in_keys=[OBS, *state_keys], out_keys=[value_in]
+        ),
+        TensorDictModule(
+            MultiAgentMLP(
+                n_agent_inputs=inputs,
+                n_agent_outputs=1,
+                n_agents=cfg.n_robots,
+                centralized=centralised,
+                share_params=True,
+                depth=depth,
+                num_cells=num_cells,
+                activation_class=ACTIVATIONS[activation],
+            ),
+            in_keys=[value_in],
+            out_keys=[VALUE],
+        ),
+    )

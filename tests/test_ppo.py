@@ -1,0 +1,213 @@
+"""MAPPO / IPPO: exact resume, a loss that learns, and a deadlock the learner can see."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from mtorch.algos import ppo
+from mtorch.algos.rollout import with_agent_done
+from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
+from mtorch.envs import TransportEnv, advance
+from mtorch.modules.actor import load_actor
+from mtorch.modules.policy import LOG_PROB, StructuredAction
+from mtorch.modules.scripted import HandsetPolicy
+from mtorch.train import train
+
+register_configs()
+
+TINY_PPO = [
+    "algo=mappo",
+    "env.n_robots=2",
+    "env.n_objects=3",
+    "env.horizon=12",
+    "algo.num_envs=4",
+    "algo.rollout_steps=8",
+    "algo.total_frames=96",
+    "algo.minibatch_size=16",
+    "algo.epochs=2",
+    "algo.depth=2",
+    "algo.num_cells=16",
+    "eval_trials=2",
+    "eval_horizon=30",
+    "eval_every=32",
+    "checkpoint_every=32",
+    "progress=false",
+    "threads=1",
+]
+"""Three collected batches of 32 frames, a tiny net, a 30-step evaluation."""
+
+
+def compose_ppo(overrides: list[str]) -> TrainConfig:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return to_typed(compose("train", overrides=TINY_PPO + overrides), TrainConfig)
+
+
+def weights(path) -> dict[str, torch.Tensor]:
+    return torch.load(path, weights_only=True)["actor"]
+
+
+@pytest.mark.parametrize(
+    "extra", [[], ["algo=ippo"], ["algo.gates=continuous", "algo.critic_state=true"]]
+)
+def test_resume_is_bit_identical(tmp_path, extra):
+    # constant schedules: the interrupted run is shortened by its total_frames, which the
+    # schedules read (an interrupted run with its config unchanged resumes on the same schedule)
+    extra = extra + ["algo.lr_end=3e-4", "algo.entropy_coef_end=0.01"]
+    straight = train(compose_ppo(extra), tmp_path / "straight")
+    train(compose_ppo(extra + ["algo.total_frames=32"]), tmp_path / "resumed")
+    resumed = train(compose_ppo(extra + ["resume=true"]), tmp_path / "resumed")
+    a = weights(tmp_path / "straight" / "checkpoints" / "actor.pt")
+    b = weights(tmp_path / "resumed" / "checkpoints" / "actor.pt")
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert straight["train/frames"] == resumed["train/frames"] == 96
+    assert straight["eval/SR"] == resumed["eval/SR"]
+
+
+def test_metrics_are_finite_and_the_actor_loads_for_another_team(tmp_path):
+    cfg = compose_ppo([])
+    metrics = train(cfg, tmp_path)
+    for key in ("train/loss_objective", "train/loss_critic", "train/entropy"):
+        assert math.isfinite(metrics[key]), key
+    assert all(k.split("/")[0] in {"train", "eval", "best"} for k in metrics)
+    bigger = cfg.method.env_config(cfg.env, n_robots=5, n_objects=7)
+    actor = load_actor(tmp_path / "checkpoints" / "best.pt", bigger)
+    env = TransportEnv(bigger, num_envs=3, seed=0)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        action = actor(env.reset()).get(env.action_key)
+    assert action.shape == (3, 5, 4) and ((action == 0) | (action == 1))[..., 2:].all()
+
+
+def test_loss_decreases_on_a_fixed_batch():
+    cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12"])
+    torch.manual_seed(0)
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
+    actor, _ = ppo.make_actor(env, cfg.algo)
+    learner = ppo.PPO(cfg.algo, env, actor, "cpu")
+    learner.start()
+    data = with_agent_done(next(learner._batches), env).reshape(-1)
+    with torch.no_grad():
+        learner.loss.value_estimator(data)
+
+    def total() -> torch.Tensor:
+        losses = learner.loss(data)
+        return losses["loss_objective"] + losses["loss_critic"]
+
+    before = total().item()
+    for _ in range(30):
+        learner.optimiser.zero_grad()
+        total().backward()
+        learner.optimiser.step()
+    assert total().item() < before - 0.1 * abs(before)
+    learner.close()
+
+
+class Stubborn(TensorDictModuleBase):
+    """Pulls towards its nearest object and never sends or listens: two robots at one heavy
+    object and one at the other wait on each other forever."""
+
+    def __init__(self, k: int) -> None:
+        super().__init__()
+        self.k = k
+        self.in_keys, self.out_keys = [("agents", "observation")], [("agents", "action")]
+
+    def forward(self, td):
+        obs = td.get(("agents", "observation"))
+        action = torch.zeros(*obs.shape[:-1], self.k + 2)
+        action[..., 0] = 1.0
+        return td.set(("agents", "action"), action)
+
+
+def test_a_deadlock_costs_return_that_the_value_targets_see(set_state):
+    """Two heavy objects; two robots at one, one at the other. Handset's broadcasts gather the
+    team and deliver both; the stubborn policy deadlocks until truncation. GAE's value target at
+    the first step, computed by the PPO learner's own estimator with its keys, is lower for the
+    deadlock, and the finished episode ends terminated (no bootstrap) while the deadlock is
+    truncated (bootstrapped). λ = 1 makes the target the discounted return itself (with the
+    untrained value only at the truncation), so the test reads the return, not the critic."""
+    cfg = compose_ppo(["env.n_robots=3", "env.n_objects=2", "env.horizon=120", "algo.gae_lambda=1"])
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=1, seed=0)
+    actor, _ = ppo.make_actor(env, cfg.algo)
+    learner = ppo.PPO(cfg.algo, env, actor, "cpu")
+    start = {
+        "robot_pos": [[[8.2, 5.0], [8.5, 5.3], [1.5, 5.3]]],
+        "object_pos": [[[8.5, 5.0], [1.5, 5.0]]],
+        "mass": [[3.0, 3.0]],
+    }
+    targets, ends = [], []
+    for policy in (HandsetPolicy(2), Stubborn(2)):
+        env.reset()
+        td = set_state(env, **start)
+        rollout = []
+        with torch.no_grad():
+            for _ in range(env.cfg.horizon):
+                td = env.step(policy(td))
+                td.set(LOG_PROB, torch.zeros(1, 3))
+                rollout.append(td.clone())
+                if td.get(("next", "done")).all():
+                    break
+                td = advance(env, td)
+        data = with_agent_done(torch.stack(rollout, 1), env)  # [1, T]
+        with torch.no_grad():
+            learner.loss.value_estimator(data)
+        targets.append(data.get("value_target")[0, 0].mean().item())
+        ends.append((data.get(("next", "terminated"))[0, -1].item(), data.shape[1]))
+    (finished, finished_steps), (deadlocked, deadlocked_steps) = ends
+    assert finished and finished_steps < env.cfg.horizon
+    assert not deadlocked and deadlocked_steps == env.cfg.horizon
+    assert targets[1] < targets[0] - 0.5, targets
+
+
+def test_structured_action_distribution():
+    param = torch.randn(5, 3, 2 * 2 + 2)
+    dist = StructuredAction(param, n_beta=2, n_bernoulli=2)
+    sample = dist.sample()
+    assert sample.shape == (5, 3, 4)
+    assert ((sample[..., :2] >= 0) & (sample[..., :2] <= 1)).all()
+    assert ((sample[..., 2:] == 0) | (sample[..., 2:] == 1)).all()
+    assert dist.log_prob(sample).shape == (5, 3) and dist.entropy().shape == (5, 3)
+    mode = dist.deterministic_sample
+    assert torch.equal(mode[..., 2:], (param[..., 4:] > 0).float())
+    continuous = StructuredAction(torch.randn(5, 3, 8), n_beta=4, n_bernoulli=0)
+    assert torch.isfinite(continuous.log_prob(torch.tensor([0.0, 1.0, 0.5, 0.2]))).all()
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("algo.gates=both", "algo.gates='both'"),
+        ("algo.gamma=1.5", "algo.gamma=1.5"),
+        ("algo.epochs=0", "algo.epochs=0"),
+        ("algo.name=vdn", "algo.name='vdn'"),
+    ],
+)
+def test_bad_ppo_values_fail(override, match):
+    with pytest.raises(ValueError, match=match):
+        compose_ppo([override])
+
+
+def test_schedules_are_linear_over_the_budget():
+    algo = PPOConfig(total_frames=100, lr=1e-3, lr_end=1e-4, entropy_coef=0.1, entropy_coef_end=0)
+    assert algo.schedule(0) == (1e-3, 0.1)
+    lr, entropy = algo.schedule(50)
+    assert math.isclose(lr, 5.5e-4) and math.isclose(entropy, 0.05)
+    lr, entropy = algo.schedule(500)
+    assert math.isclose(lr, 1e-4) and entropy == 0.0
+
+
+def test_stored_log_prob_matches_the_distribution():
+    cfg = compose_ppo([])
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=4, seed=0)
+    actor, _ = ppo.make_actor(env, cfg.algo)
+    td = actor(env.reset())
+    dist = actor.get_dist(td)
+    assert torch.allclose(dist.log_prob(td.get(env.action_key)), td.get(LOG_PROB))
+    assert isinstance(td, TensorDict)
