@@ -190,14 +190,19 @@ class EagerHandsetPolicy(HandsetPolicy):
 
 
 class OraclePolicy(TensorDictModuleBase):
-    """[ours] A centralised bound that knows every mass (``("objects", "mass")``, which no other
-    method sees). Each period it staffs the undelivered objects greedily, nearest team first:
-    an object's team is its ``need = ⌈mass / capacity⌉`` nearest unassigned robots, and of the
-    objects that the unassigned robots can still staff it takes the one whose team is assembled
-    soonest (the smallest distance of the team's farthest member), until no further object can be
-    staffed. The robots left over (too few for any unstaffed object) join the nearest staffed
-    object, so no robot ever waits at an object its team cannot move. Stateless: every period is
-    planned afresh from the current positions.
+    """[ours] A centralised reference that knows every mass (``("objects", "mass")``, which no
+    other method sees). Each period it staffs the undelivered objects greedily, nearest team
+    first: an object's team is its ``need = ⌈mass / capacity⌉`` nearest unassigned robots, and of
+    the objects that the unassigned robots can still staff it takes the one whose team is
+    assembled soonest (the smallest distance of the team's farthest member), until no further
+    object can be staffed. The robots left over (too few for any unstaffed object) join the
+    nearest staffed object, so no robot ever waits at an object its team cannot move (sending them
+    ahead to the next object instead was measured slower, TT 136.9 s against 134.8 s at (3, 6)).
+    Stateless: every period is planned afresh from the current positions.
+
+    A bound in what it knows and how it coordinates, not a proven optimum: the greedy assignment
+    is not an optimal schedule. ``capacity`` is the env's (kg per robot; ``make_policy`` builds
+    the policy with the default 1 kg).
     """
 
     action_mode = "select"
