@@ -7,6 +7,7 @@ import math
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -146,20 +147,23 @@ def test_study_tables_layout_and_bold(agg):
     tables = report.study_tables(agg)
     assert set(tables) == {"grid_a", "grid_b", "t_a"}
     a, b = tables["grid_a"], tables["grid_b"]
-    assert list(a.index) == [(3, 4), (3, 6)] and list(b.index) == [0.0, 0.5]
-    assert list(a.columns.get_level_values(0)[::2]) == ["ours", "local", "nearest", "nearest_one"]
-    assert a.loc[(3, 4), ("local", "SR")] == pytest.approx(0.95)
-    assert a.attrs["ci"].loc[(3, 4), ("local", "SR")] == pytest.approx(CI_OF_1_AND_09)
+    methods = ["ours", "local", "nearest", "nearest_one"]
+    # methods as rows (under N for grid A), one (value, SR|TT) column pair per cell
+    assert list(a.index) == [(3, m) for m in methods] and list(b.index) == methods
+    assert list(a.columns) == [(4, "SR"), (4, "TT"), (6, "SR"), (6, "TT")]
+    assert list(b.columns.get_level_values(0)[::2]) == [0.0, 0.5]
+    assert a.loc[(3, "local"), (4, "SR")] == pytest.approx(0.95)
+    assert a.attrs["ci"].loc[(3, "local"), (4, "SR")] == pytest.approx(CI_OF_1_AND_09)
 
-    def bold(table, row, metric):
-        flags = table.attrs["bold"].loc[row].xs(metric, level="metric")
-        return sorted(flags[flags].index)
+    def bold(table, column, metric):
+        flags = table.attrs["bold"][(column, metric)]
+        return sorted(key[-1] if isinstance(key, tuple) else key for key in flags[flags].index)
 
     # highest SR (ties all bold); fastest among SR = 1, not nearest's faster TT at SR 0.7
-    assert bold(a, (3, 4), "SR") == ["nearest_one", "ours"]
-    assert bold(a, (3, 4), "TT") == ["nearest_one"]
+    assert bold(a, 4, "SR") == ["nearest_one", "ours"]
+    assert bold(a, 4, "TT") == ["nearest_one"]
     # the only fully successful method is the slowest: it still gets the bold TT
-    assert bold(a, (3, 6), "SR") == ["ours"] and bold(a, (3, 6), "TT") == ["ours"]
+    assert bold(a, 6, "SR") == ["ours"] and bold(a, 6, "TT") == ["ours"]
     # nobody fully successful: fall back to the fastest of all
     assert bold(b, 0.0, "SR") == ["nearest_one"] and bold(b, 0.0, "TT") == ["nearest"]
     assert bold(b, 0.5, "TT") == ["nearest_one"]
@@ -192,7 +196,8 @@ def _check_tabular(tex: str, table: pd.DataFrame) -> None:
         assert tex.count(rule) == 1
     body = tex.split("\\midrule")[1].split("\\bottomrule")[0].strip().splitlines()
     assert len(body) == len(table)
-    columns = table.index.nlevels + table.shape[1]
+    pairs = "metric" in (table.columns.names or [])  # (value, SR|TT) pairs print as one cell
+    columns = table.index.nlevels + table.shape[1] // (2 if pairs else 1)
     assert all(_unescaped(line, "&") == columns - 1 and line.endswith("\\\\") for line in body)
     assert "nearest\\_one" in tex and _unescaped(tex.replace("$\\pm$", ""), "_") == 0
 
@@ -205,13 +210,15 @@ def test_written_tables(agg, tmp_path):
     for name, table in tables.items():
         _check_tabular((tmp_path / f"{name}.tex").read_text(), table)
     tex_a = (tmp_path / "grid_a.tex").read_text()
-    assert "\\textbf{70.0}" in tex_a and "\\textbf{50.0}" not in tex_a
-    assert "0.95 $\\pm$ 0.64" in tex_a
+    assert "\\textbf{1.00} / \\textbf{70.0}" in tex_a and "\\textbf{50.0}" not in tex_a
+    assert "0.95 $\\pm$ 0.64 / 61.0 $\\pm$ 12.7" in tex_a and "M = 4 & M = 6" in tex_a
     md_a = (tmp_path / "grid_a.md").read_text()
-    assert "0.95 ± 0.64" in md_a and "**70.0**" in md_a and "**50.0**" not in md_a
+    assert "0.95 ± 0.64 / 61.0 ± 12.7" in md_a and "**70.0**" in md_a and "**50.0**" not in md_a
+    assert "0.70 / 50.0" in md_a  # a scripted method: no interval
+    assert max(len(line) for line in md_a.splitlines()[2:]) < 130  # 2 cells: not 20 columns
     csv_a = pd.read_csv(tmp_path / "grid_a.csv", index_col=[0, 1])
-    assert csv_a.loc[(3, 4), "local SR"] == pytest.approx(0.95)
-    assert csv_a.loc[(3, 4), "local SR ci"] == pytest.approx(CI_OF_1_AND_09, rel=1e-5)
+    assert csv_a.loc[(3, "local"), "M=4 SR"] == pytest.approx(0.95)
+    assert csv_a.loc[(3, "local"), "M=4 SR ci"] == pytest.approx(CI_OF_1_AND_09, rel=1e-5)
     document = (tmp_path / "tables.tex").read_text()
     assert document.startswith("\\documentclass{article}") and "\\usepackage{booktabs}" in document
     assert document.count("\\begin{tabular}") == len(tables)
@@ -346,3 +353,145 @@ def test_animation_gif(handset_episode, tmp_path):
     pytest.importorskip("PIL")
     (gif,) = figures.animate(handset_episode, tmp_path, max_frames=4)
     assert gif.name == "episode.gif" and gif.read_bytes()[:3] == b"GIF"
+
+
+# --------------------------------------------------------------------------------------------
+# Intervals, phases, titles, printed results
+# --------------------------------------------------------------------------------------------
+
+
+def test_wilson_interval_by_hand_and_inside_unit_interval():
+    low, high = figures.wilson(np.array([7, 10, 0]), np.array([10, 10, 10]))
+    # 7 of 10: the textbook Wilson 95% interval (0.3968, 0.8922)
+    assert low[0] == pytest.approx(0.3968, abs=1e-4) and high[0] == pytest.approx(0.8922, abs=1e-4)
+    assert high[1] == 1.0 and 0.6 < low[1] < 1.0  # 10 of 10: not empty, not above 1
+    assert low[2] == 0.0 and 0.0 < high[2] < 0.4
+
+
+def test_sr_error_bars_stay_in_unit_interval(agg):
+    error = figures.sr_error(agg)  # [2, rows]: below and above the mean
+    low, high = agg["SR"] - error[0], agg["SR"] + error[1]
+    assert (error >= 0).all() and (low >= 0).all() and (high <= 1 + 1e-12).all()
+    local = agg.index[(agg.grid == "A") & (agg.M == 4) & (agg.method == "local")][0]
+    assert high[local] == 1.0  # 0.95 ± 0.64 clipped at 1
+    nearest = agg.index[(agg.grid == "A") & (agg.M == 4) & (agg.method == "nearest")][0]
+    wl, wh = figures.wilson(np.array([7]), np.array([10]))
+    assert (low[nearest], high[nearest]) == pytest.approx((wl[0], wh[0]))
+
+
+def _run_tree(root, warm_frames=500, rl_frames=0, es=True):
+    """A fake run folder of method ours, seed 0: config, logged R1 and, with an RL phase, the
+    RL marker train/sigma."""
+    from omegaconf import OmegaConf
+
+    run = root / "ours" / "seed0"
+    (run / "train" / "scalars" / "train").mkdir(parents=True)
+    (run / ".hydra").mkdir()
+    algo = {
+        "warm_start": "eager_handset" if warm_frames else "none",
+        "warm_start_frames": warm_frames,
+        "total_frames": rl_frames,
+        "es_iterations": 3 if es else 0,
+    }
+    OmegaConf.save({"algo": algo, "seed": 0}, run / ".hydra" / "config.yaml")
+    last = rl_frames + (3000 if es else 0)
+    frames = np.linspace(max(rl_frames, 1) / 2 if rl_frames else 1000, last, 4).astype(int)
+    (run / "train" / "scalars" / "train" / "R1.csv").write_text(
+        "".join(f"{f},{i}\n" for i, f in enumerate(frames))
+    )
+    if rl_frames:
+        (run / "train" / "scalars" / "train" / "sigma.csv").write_text(
+            f"100,0.3\n{rl_frames},0.1\n"
+        )
+    return run
+
+
+def test_phases_from_a_run_tree(tmp_path):
+    from mtorch.eval.training import read_curves, read_phases
+
+    _run_tree(tmp_path / "a", warm_frames=500, rl_frames=2000)
+    phases = read_phases(tmp_path / "a").set_index("phase")
+    warm = "warm start (clone of eager_handset)"
+    assert list(phases.index) == [warm, "MADDPG", "ES"]
+    assert (phases.loc[warm, "start"], phases.loc[warm, "end"]) == (0, 500)
+    assert (phases.loc["MADDPG", "start"], phases.loc["MADDPG", "end"]) == (500, 2500)
+    assert (phases.loc["ES", "start"], phases.loc["ES", "end"]) == (2500, 500 + 5000)
+    _run_tree(tmp_path / "b", warm_frames=0, rl_frames=2000, es=False)
+    assert list(read_phases(tmp_path / "b").phase) == ["MADDPG"]
+    # the curves, shifted by the warm start, start at frame 0 with the phases shaded
+    curves = read_curves(tmp_path / "a")
+    _assert_figures(
+        figures.training_curves(curves, tmp_path, phases=read_phases(tmp_path / "a")),
+        ["training_curves"],
+    )
+
+
+def test_published_phases_read_the_configs():
+    from mtorch.eval.training import published_phases
+
+    curves = pd.read_csv(REFERENCE / "training_curves.csv")
+    phases = published_phases(REFERENCE / "configs" / "train", curves)
+    assert set(phases.method) == set(curves.method)
+    ours = phases[(phases.method == "ours") & (phases.seed == 0)].set_index("phase")
+    assert ours.index[0].startswith("warm start") and ours.iloc[0].start == 0
+    assert ours.loc["ES", "start"] == ours.iloc[0].end  # no MADDPG phase in the ES recipe
+    last = curves[(curves.method == "ours") & (curves.seed == 0)].frames.max()
+    assert ours.loc["ES", "end"] == ours.iloc[0].end + last
+
+
+def test_episode_titles_name_method_cell_and_seed(handset_episode):
+    assert figures.episode_title(handset_episode) == "policy, N=3, M=3, P=0.5, trial seed 0"
+    titled = {**handset_episode, "method": "ours", "train_seed": 2}
+    assert figures.episode_title(titled) == "ours (training seed 2), N=3, M=3, P=0.5, trial seed 0"
+
+
+def test_printed_results_blank_seed_and_one_decimal(results, tmp_path):
+    from mtorch.eval.tables import write_results
+
+    paths = write_results(results, tmp_path)
+    md, tex = paths["md"].read_text(), paths["tex"].read_text()
+    assert "<NA>" not in md and "nan" not in md.lower() and "<NA>" not in tex
+    lines = [line for line in md.splitlines() if "| nearest " in line]
+    assert lines and all(line.split("|")[6].strip() == "" for line in lines)  # seed column
+    assert " 80.0 |" in md and " 62.0 |" in md  # TT with one decimal
+    row = next(line for line in md.splitlines() if "| local " in line and "0.60" in line)
+    assert row.split("|")[9].strip() == ""  # no successful trial: no TT
+
+
+def test_claims_follow_the_numbers(agg):
+    items = "\n".join(report.claims(agg)).split("\n2. ")
+    assert items[0].startswith("1. ") and all(
+        len(line) <= 100 for line in "\n".join(report.claims(agg)).splitlines()
+    )
+    # (6, 10, 0.5): ours' t_a (61.0) is above nearest_one's (49.0): claim 5 holds
+    fifth = items[1].split("\n5. ")[1]
+    assert "**Confirmed**" in fifth and "61.0" in fifth and "49.0" in fifth
+    # One is not in these results: it is the longest in none of the 4 cells
+    assert "longest in 0 of 4 cells" in items[1] and "**Refuted**" in items[1]
+
+
+# --------------------------------------------------------------------------------------------
+# The published numbers in README and docs are the ones outputs/reference/ gives
+# --------------------------------------------------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+REFERENCE = REPO / "outputs" / "reference"
+
+
+def test_readme_and_docs_match_the_published_results():
+    """README's summary (between the markers) and docs/results.md are what the report code makes
+    of outputs/reference/; after publishing, `python -m mtorch.eval.report outputs/reference`
+    rewrites them."""
+    for path, text in report.render_docs(REFERENCE, REPO).items():
+        assert path.read_text() == text, (
+            f"{path.relative_to(REPO)} is not what outputs/reference/ gives: run "
+            f"`{report.REGENERATE}`"
+        )
+
+
+def test_summary_is_readable_at_100_columns():
+    results, _ = report.read_published(REFERENCE)
+    summary = report.summary_markdown(report.aggregate(results))
+    assert max(len(line) for line in summary.splitlines()) <= 100
+    assert "**Grid A" in summary and "**Grid B" in summary
+    assert "| ours " in summary and " / " in summary

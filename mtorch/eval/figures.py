@@ -48,31 +48,58 @@ def _colours(n: int) -> list:
 
 TRAIN_PANELS = {
     "train/R1": "R1 per episode (objects delivered)",
-    "train/R2": r"R2 per episode ($\sum_t \sum_l \|v_l\|$, m/s)",
+    "train/R2": "R2 per episode (distance objects moved, m)",
+    "eval/SR": "held-out SR (fraction of trials)",
+    "eval/TT": "held-out TT (s, successful trials)",
 }
+PHASE_SHADES = {"warm start": "0.75", "ES": "0.93"}
+"""Grey of each training phase's shading (the methods have the colours); an RL phase (MADDPG,
+MAPPO, ...) is 0.85."""
 
 
 def training_curves(
-    curves: pd.DataFrame, out_dir: Path, points: int = 200, smooth: int = 5
+    curves: pd.DataFrame,
+    out_dir: Path,
+    phases: pd.DataFrame | None = None,
+    points: int = 200,
+    smooth: int = 5,
 ) -> list[Path]:
-    """R1 and R2 against frames, one line per method: the mean over seeds, with a band from the
-    lowest to the highest seed. ``curves`` is tidy (method, seed, metric, frames, value; see
-    :func:`~mtorch.eval.training.read_curves`). Each seed's curve is smoothed with a rolling mean
-    over ``smooth`` logged points, then interpolated onto ``points`` frames spanning all seeds
-    (a seed contributes only inside its own logged range). Writes ``training_curves.png|pdf``."""
-    fig = Figure(figsize=(10, 4.8), layout="constrained")
-    axes = fig.subplots(1, len(TRAIN_PANELS))
+    """R1, R2 and the held-out SR and TT against frames, one line per method: the mean over
+    seeds where every seed has logged, a band from the lowest to the highest seed there, and
+    each seed's own curve as a thin line over its whole range.
+
+    ``curves`` is tidy (method, seed, metric, frames, value; see
+    :func:`~mtorch.eval.training.read_curves`), its frames as the runs logged them. ``phases``
+    (method, seed, phase, start, end; :func:`~mtorch.eval.training.read_phases`) puts the curves
+    on the axis of all environment frames, from 0 with the warm start (each run is shifted by
+    its warm start's length), and shades and labels each phase. Each seed's curve is smoothed
+    with a rolling mean over ``smooth`` logged points. Writes ``training_curves.png|pdf``."""
+    shift = _warm_start_frames(phases)
+    curves = curves.assign(
+        frames=curves["frames"]
+        + [shift.get((m, s), 0.0) for m, s in zip(curves["method"], curves["seed"], strict=True)]
+    )
+    panels = {k: v for k, v in TRAIN_PANELS.items() if k in set(curves["metric"])}
+    cols = min(len(panels), 2)
+    rows = -(-len(panels) // cols)
+    fig = Figure(figsize=(5.2 * cols, 3.6 * rows + 1.0), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False, sharex=True)).ravel()
     methods = list(dict.fromkeys(curves["method"]))
-    for ax, (metric, label) in zip(axes, TRAIN_PANELS.items(), strict=True):
+    for ax, (metric, label) in zip(axes, panels.items(), strict=False):
+        _shade_phases(ax, phases)
         for method, colour in zip(methods, _colours(len(methods)), strict=True):
             runs = curves[(curves["method"] == method) & (curves["metric"] == metric)]
             if runs.empty:
                 continue
-            frames, per_seed = aligned_seeds(runs, points, smooth)  # [F], [S, F]
+            for _, run in runs.groupby("seed"):
+                run = run.sort_values("frames")
+                ax.plot(run["frames"], run["value"], color=colour, linewidth=0.5, alpha=0.35)
+            frames, per_seed = aligned_seeds(runs, points, smooth, common=True)  # [F], [S, F]
             ax.plot(
                 frames,
                 np.nanmean(per_seed, 0),
                 color=colour,
+                linewidth=1.8,
                 label=f"{method} ({len(per_seed)} seeds)",
             )
             ax.fill_between(
@@ -83,22 +110,83 @@ def training_curves(
                 alpha=0.2,
                 linewidth=0,
             )
-        ax.set(xlabel="frames (environment steps)", ylabel=label, title=metric)
+        ax.set(ylabel=label, title=metric)
+        ax.set_xlim(left=0)
         ax.grid(alpha=0.3)
+    for ax in axes[len(panels) :]:
+        ax.set_visible(False)
+    for ax in axes[max(0, len(panels) - cols) : len(panels)]:
+        ax.set_xlabel("frames (environment steps, warm start included)")
+    handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(
-        *axes[0].get_legend_handles_labels(),
+        handles,
+        labels,
         loc="outside lower center",
-        ncols=min(len(methods), 4),
-        title="mean over seeds; band: min–max over seeds",
+        ncols=min(len(labels), 4),
+        title="bold: mean over seeds (band: min-max) where all seeds logged; thin: each seed",
     )
     return save(fig, out_dir, "training_curves")
 
 
-def aligned_seeds(runs: pd.DataFrame, points: int, smooth: int) -> tuple[np.ndarray, np.ndarray]:
+def _warm_start_frames(phases: pd.DataFrame | None) -> dict[tuple[str, int], float]:
+    """(method, seed) -> the end of that run's warm start (0 without one)."""
+    if phases is None or phases.empty:
+        return {}
+    warm = phases[phases["phase"].str.startswith("warm start")]
+    return {(m, int(s)): float(e) for m, s, e in zip(warm.method, warm.seed, warm.end, strict=True)}
+
+
+def _shade_phases(ax, phases: pd.DataFrame | None) -> None:
+    """Shade each phase (in greys, apart from the methods' colours) over the span of all runs,
+    from the earliest start to the latest end, with its name at the top of the panel: across a
+    wide phase, or upright beside a narrow one."""
+    if phases is None or phases.empty:
+        return
+    span = _span(phases)
+    for phase, rows in phases.groupby("phase", sort=False):
+        start, end = rows["start"].min(), rows["end"].max()
+        shade = next((s for k, s in PHASE_SHADES.items() if phase.startswith(k)), "0.85")
+        ax.axvspan(start, end, color=shade, alpha=0.5, linewidth=0, zorder=0)
+        ax.axvline(end, color="0.5", linewidth=0.8, linestyle="--", zorder=0)
+        wide = end - start > 0.15 * span
+        ax.annotate(
+            phase,
+            ((start + end) / 2 if wide else end, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(0, -4) if wide else (3, -4),
+            textcoords="offset points",
+            ha="center" if wide else "left",
+            va="top",
+            rotation=0 if wide else 90,
+            fontsize=7,
+            color="0.25",
+        )
+
+
+def _span(phases: pd.DataFrame) -> float:
+    return float(phases["end"].max() - phases["start"].min()) or 1.0
+
+
+def aligned_seeds(
+    runs: pd.DataFrame, points: int, smooth: int, common: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Each seed's (frames, value) curve, rolling-mean smoothed over ``smooth`` points, on one
-    grid of ``points`` frames from the first to the last frame logged by any seed. Returns the
-    grid [F] and the values [S, F], NaN outside a seed's own range."""
-    grid = np.linspace(runs["frames"].min(), runs["frames"].max(), points)
+    grid of ``points`` frames. The grid runs from the first to the last frame logged by any seed
+    (NaN outside a seed's own range), or with ``common`` over the range every seed logged, so
+    that a mean over seeds does not jump where a seed starts or stops. Returns the grid [F] and
+    the values [S, F]."""
+    ranges = runs.groupby("seed")["frames"].agg(["min", "max"])
+    low, high = (
+        (ranges["min"].max(), ranges["max"].min())
+        if common
+        else (
+            ranges["min"].min(),
+            ranges["max"].max(),
+        )
+    )
+    if high < low:  # the seeds' ranges do not overlap: fall back to the union
+        low, high = ranges["min"].min(), ranges["max"].max()
+    grid = np.linspace(low, high, points)
     rows = []
     for _, run in runs.groupby("seed"):
         run = run.sort_values("frames").drop_duplicates("frames", keep="last")
@@ -165,7 +253,7 @@ def _sr_tt_vs(
                 ax.errorbar(
                     line[x] + dodge[k],
                     line[metric],
-                    yerr=line[f"{metric}_ci"].fillna(0.0),
+                    yerr=sr_error(line) if metric == "SR" else line["TT_ci"].fillna(0.0),
                     **_line_style(method, colour),
                     markersize=4,
                     capsize=3,
@@ -181,9 +269,33 @@ def _sr_tt_vs(
         *axes[0, 0].get_legend_handles_labels(),
         loc="outside lower center",
         ncols=min(len(methods), 4),
-        title="mean over training seeds ± 95% CI (learned methods)",
+        title="learned: mean over training seeds ± 95% CI (SR's clipped to [0, 1])\n"
+        "scripted: SR's 95% Wilson interval over the trials",
     )
     return save(fig, out_dir, name)
+
+
+def wilson(successes: np.ndarray, trials: np.ndarray, z: float = 1.96) -> tuple:
+    """The Wilson score interval (lower, upper) of a binomial proportion: ``successes`` of
+    ``trials``, at ``z`` (1.96: 95%). Always inside [0, 1], and not empty at 0 or at ``trials``."""
+    successes, trials = np.asarray(successes, float), np.asarray(trials, float)
+    p = successes / trials
+    centre = (p + z**2 / (2 * trials)) / (1 + z**2 / trials)
+    half = z / (1 + z**2 / trials) * np.sqrt(p * (1 - p) / trials + z**2 / (4 * trials**2))
+    return np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
+
+
+def sr_error(rows: pd.DataFrame) -> np.ndarray:
+    """Asymmetric SR error bars [2, R] (below, above the mean) inside [0, 1]: the 95% CI over
+    training seeds clipped to [0, 1] for learned rows (``seeds`` > 0), the Wilson interval over
+    the row's ``trials`` for scripted ones (one deterministic run: the trials are the sample)."""
+    sr = rows["SR"].to_numpy(dtype=float)
+    ci = rows["SR_ci"].fillna(0.0).to_numpy(dtype=float)
+    low, high = np.clip(sr - ci, 0.0, 1.0), np.clip(sr + ci, 0.0, 1.0)
+    scripted = rows["seeds"].to_numpy() == 0
+    w_low, w_high = wilson(np.round(sr * rows["trials"].to_numpy()), rows["trials"].to_numpy())
+    low, high = np.where(scripted, w_low, low), np.where(scripted, w_high, high)
+    return np.maximum(np.stack([sr - low, high - sr]), 0.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -193,7 +305,12 @@ def _sr_tt_vs(
 
 @torch.no_grad()
 def record_episode(
-    env_cfg: TransportConfig, policy: TensorDictModuleBase, seed: int, steps: int
+    env_cfg: TransportConfig,
+    policy: TensorDictModuleBase,
+    seed: int,
+    steps: int,
+    method: str | None = None,
+    train_seed: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Roll ``policy`` on one scenario (``num_envs=1``, seeded ``seed``) of ``env_cfg`` (the
     method's env config, e.g. ``MethodConfig.env_config(...)``) for at most ``steps`` steps,
@@ -202,7 +319,9 @@ def record_episode(
     ``goals`` [M, 2] (m), ``mass`` [M] (kg), ``delivered`` [T+1, M], ``phi`` [T+1, N, M],
     ``selection`` [T+1, N], ``sends`` [T+1, N] and ``listens`` [T+1, N] (bool: d_i and σ_i of the
     period that ended there), ``dt`` (s per step), ``arena`` ([low, high], m) and ``capacity``
-    (kg, one robot's load capacity: heavier objects need several robots)."""
+    (kg, one robot's load capacity: heavier objects need several robots), and for the figures'
+    titles ``method`` and ``train_seed`` (as given; None when unknown), ``seed`` (the trial seed)
+    and ``cell`` ((N, M, P))."""
     env = TransportEnv(env_cfg, num_envs=1, seed=seed)
     td = env.reset()
     frames = [_frame(td)]
@@ -218,7 +337,22 @@ def record_episode(
     episode["dt"] = float(env_cfg.period)
     episode["arena"] = np.array([env_cfg.arena_low, env_cfg.arena_high])
     episode["capacity"] = float(env_cfg.capacity)
+    episode["method"], episode["train_seed"], episode["seed"] = method, train_seed, seed
+    episode["cell"] = (env_cfg.n_robots, env_cfg.n_objects, float(env_cfg.heavy_prob))
     return episode
+
+
+def episode_title(episode: dict) -> str:
+    """What an episode figure shows: method (and training seed), cell and trial seed, as far as
+    ``episode`` records them."""
+    method = episode.get("method") or "policy"
+    if episode.get("train_seed") is not None:
+        method += f" (training seed {episode['train_seed']})"
+    n, m = episode["robot_pos"].shape[1], episode["object_pos"].shape[1]
+    cell = episode.get("cell")
+    p = f", P={cell[2]:g}" if cell is not None else ""
+    seed = f", trial seed {episode['seed']}" if episode.get("seed") is not None else ""
+    return f"{method}, N={n}, M={m}{p}{seed}"
 
 
 def _frame(td) -> dict[str, np.ndarray]:
@@ -253,8 +387,8 @@ def trajectories(episode: dict, out_dir: Path, name: str = "trajectories") -> li
         xlabel="x (m)",
         ylabel="y (m)",
         aspect="equal",
-        title=f"{steps * episode['dt']:g} s, {delivered.sum()} of {delivered.size} objects "
-        "delivered",
+        title=f"{episode_title(episode)}\n{steps * episode['dt']:g} s, {delivered.sum()} of "
+        f"{delivered.size} objects delivered; markers: priority communication",
     )
     ax.legend(
         handles=_legend(episode), loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small"
@@ -425,6 +559,7 @@ def priorities(
         ax.set(title=f"t = {t * episode['dt']:g} s", xlabel="object l", ylabel="robot i")
     for ax in axes[len(times) :]:
         ax.set_visible(False)
+    fig.suptitle(f"priorities of each robot: {episode_title(episode)}")
     fig.colorbar(
         image,
         ax=list(axes),
@@ -459,7 +594,7 @@ def animate(
             xlim=limits,
             ylim=limits,
             aspect="equal",
-            title=f"t = {t * episode['dt']:g} s",
+            title=f"{episode.get('method') or 'policy'}, t = {t * episode['dt']:g} s",
             xlabel="x (m)",
             ylabel="y (m)",
         )

@@ -8,7 +8,10 @@ and :func:`write_report` writes every table and every figure its inputs allow.
 
 from __future__ import annotations
 
+import itertools
 import math
+import os
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -54,8 +57,9 @@ T_975 = (
     2.042,
 )
 """Two-sided 95% Student t quantiles (the 97.5% point) for 1..30 degrees of freedom."""
-ROWS = {"A": ["N", "M"], "B": ["P"]}
-"""Row axes of each grid's table: grid A (scalability) by (N, M), grid B (versatility) by P."""
+ROWS = {"A": ["N"], "B": []}
+"""Cell axes that head the rows of each grid's table besides the method: N for grid A
+(scalability, columns M), none for grid B (versatility, columns P)."""
 T_A_CELL = (6, 10, 0.5)
 """(N, M, P) at which the study reports t_a."""
 DECIMALS = {"SR": 2, "TT": 1, "t_a": 1}
@@ -108,63 +112,85 @@ def aggregate(results: pd.DataFrame) -> pd.DataFrame:
 
 
 def study_tables(agg: pd.DataFrame) -> dict[str, pd.DataFrame]:
-    """The study's tables from :func:`aggregate`'s output.
+    """The study's tables from :func:`aggregate`'s output, methods as rows.
 
-    ``"grid_a"``: rows (N, M) of grid A; ``"grid_b"``: rows P of grid B; both with columns
-    (method, SR|TT), methods in the order they appear. ``"t_a"``: one row per method, t_a (s) at
+    ``"grid_a"``: rows (N, method), columns M; ``"grid_b"``: rows method, columns P; each column
+    a pair (value, SR|TT) that the writers print as one "SR / TT" cell. Another grid takes as
+    columns the last axis that varies in it (P, else M), the other varying axes joining the rows.
+    Methods keep the order they appear in. ``"t_a"``: one row per method, t_a (s) at
     (N, M, P) = (6, 10, 0.5), or at every cell there is when that one is absent. A grid with no
     rows gives no table. ``table.attrs``: ``"ci"`` (half-widths, same shape), ``"bold"`` (best
-    cells: highest SR per row; lowest TT among the row's methods with SR = 1, or lowest TT overall
-    when none has it) and ``"caption"``.
+    cells: per cell the highest SR; the lowest TT among the methods with SR = 1, or the lowest
+    TT overall when none has it) and ``"caption"``.
     """
     tables = {}
     for grid in agg["grid"].unique():
         rows = agg[agg["grid"] == grid]
-        tables[f"grid_{str(grid).lower()}"] = _grid_table(rows, ROWS.get(grid, ["N", "M", "P"]))
+        tables[f"grid_{str(grid).lower()}"] = _grid_table(rows)
     tables["t_a"] = _t_a_table(agg)
     return tables
 
 
-def _grid_table(rows: pd.DataFrame, index: list[str]) -> pd.DataFrame:
-    # any other axis that varies inside the grid joins the rows, so cells never collide
-    index = index + [a for a in ("N", "M", "P") if a not in index and rows[a].nunique() > 1]
+COLUMN_AXIS = {"A": "M", "B": "P"}
+"""The cell axis each grid's table has as columns: M for grid A (rows N), P for grid B."""
+
+
+def _grid_table(rows: pd.DataFrame) -> pd.DataFrame:
+    grid = rows["grid"].iloc[0]
+    varying = [a for a in ("N", "M", "P") if rows[a].nunique() > 1]
+    column = COLUMN_AXIS.get(grid, "P")
+    if column not in varying:
+        column = varying[-1] if varying else "M"
+    rows_by = ROWS.get(grid, [])
+    index = [a for a in ("N", "M", "P") if a != column and (a in varying or a in rows_by)]
+    index.append("method")
     methods = list(dict.fromkeys(rows["method"]))
-    columns = pd.MultiIndex.from_product([methods, ["SR", "TT"]], names=["method", "metric"])
+    rows = best_cells(rows).assign(order=[methods.index(m) for m in rows["method"]])
+    keys = rows.sort_values([*index[:-1], "order"]).drop_duplicates(index)
+    row_index = (
+        pd.MultiIndex.from_frame(keys[index]) if len(index) > 1 else pd.Index(keys["method"])
+    )
+    values = sorted(rows[column].unique())
+    columns = pd.MultiIndex.from_product([values, ["SR", "TT"]], names=[column, "metric"])
 
     def wide(names: dict[str, str]) -> pd.DataFrame:
-        table = rows.set_index([*index, "method"])[list(names)].rename(columns=names)
-        table = table.unstack("method").swaplevel(axis=1)
-        return table.set_axis(table.columns.set_names(["method", "metric"]), axis=1).reindex(
-            columns=columns
-        )
+        table = rows.set_index([*index, column])[list(names)].rename(columns=names)
+        table = table.unstack(column).swaplevel(axis=1)
+        table.columns = table.columns.set_names([column, "metric"])
+        return table.reindex(index=row_index, columns=columns)
 
     mean = wide({"SR": "SR", "TT": "TT"})
     ci = wide({"SR_ci": "SR", "TT_ci": "TT"})
-    grid = rows["grid"].iloc[0]
-    cell = ", ".join(f"{a}={rows[a].iloc[0]:g}" for a in ("N", "M", "P") if a not in index)
-    caption = (
-        f"Grid {grid}: SR (fraction of trials) and TT (s, over successful trials), "
-        f"mean ± 95% CI over training seeds{'; ' + cell if cell else ''}. "
-        "Bold: highest SR; lowest TT among methods with SR = 1."
+    bold = wide({"SR_best": "SR", "TT_best": "TT"}).fillna(False).astype(bool)
+    fixed = ", ".join(
+        f"{a}={rows[a].iloc[0]:g}" for a in ("N", "M", "P") if a not in index and a != column
     )
-    return _table(mean, ci, best_cells(mean), caption)
+    caption = (
+        f"Grid {grid}: SR / TT (s) per cell{' (' + fixed + ')' if fixed else ''}, "
+        f"columns {column}; SR the fraction of trials solved within the horizon, TT the mean "
+        "completion time of the solved ones; learned methods mean ± 95% CI over training "
+        "seeds. Bold: highest SR; lowest TT among methods with SR = 1."
+    )
+    return _table(mean, ci, bold, caption)
 
 
-def best_cells(mean: pd.DataFrame) -> pd.DataFrame:
-    """Boolean frame like ``mean`` (columns (method, SR|TT)): per row the highest SR, and the
-    lowest TT among the methods with SR = 1 (the study's "fastest among fully successful"),
-    falling back to the lowest TT of all methods when none has SR = 1. Ties are all bold; a
-    reference (:data:`~mtorch.eval.stats.REFERENCES`, the oracle) never is."""
-    sr, tt = mean.xs("SR", axis=1, level="metric"), mean.xs("TT", axis=1, level="metric")
-    references = [m for m in sr.columns if m in stats.REFERENCES]  # shown, never best
-    sr, tt = sr.drop(columns=references), tt.drop(columns=references)
-    best_sr = sr.eq(sr.max(axis=1), axis=0) & sr.notna()
-    candidates = tt.where(np.isclose(sr.to_numpy(dtype=float), 1.0))
-    nobody = candidates.isna().all(axis=1)  # no method fully successful: fastest of all
-    candidates[nobody] = tt[nobody]
-    best_tt = candidates.eq(candidates.min(axis=1), axis=0) & candidates.notna()
-    bold = pd.concat({"SR": best_sr, "TT": best_tt}, axis=1).swaplevel(axis=1)
-    return bold.reindex(columns=mean.columns).fillna(False).astype(bool)
+def best_cells(rows: pd.DataFrame) -> pd.DataFrame:
+    """``rows`` (one per cell and method, as :func:`aggregate` gives) with two boolean columns:
+    ``SR_best``, the highest SR of its cell, and ``TT_best``, the lowest TT of its cell among
+    the methods with SR = 1 (the study's "fastest among fully successful"), falling back to the
+    lowest TT of all methods when none has SR = 1. Ties are all best; a reference
+    (:data:`~mtorch.eval.stats.REFERENCES`, the oracle) never is."""
+    # a reference (the oracle, which sees the masses) is shown but never best
+    shown = ~rows["method"].isin(stats.REFERENCES)
+    sr, tt = rows["SR"].astype(float).where(shown), rows["TT"].astype(float).where(shown)
+    best_sr = sr.eq(sr.groupby([rows[c] for c in CELL], dropna=False).transform("max")) & sr.notna()
+    full = np.isclose(sr.to_numpy(dtype=float), 1.0)
+    candidates = tt.where(full)
+    nobody = candidates.groupby([rows[c] for c in CELL], dropna=False).transform("count") == 0
+    candidates = candidates.where(~nobody, tt)  # no method fully successful: fastest of all
+    lowest = candidates.groupby([rows[c] for c in CELL], dropna=False).transform("min")
+    best_tt = candidates.eq(lowest) & candidates.notna()
+    return rows.assign(SR_best=best_sr.to_numpy(), TT_best=best_tt.to_numpy())
 
 
 def _t_a_table(agg: pd.DataFrame) -> pd.DataFrame:
@@ -228,32 +254,53 @@ def write_tables(tables: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
     return paths
 
 
+def _label(column, names) -> str:
+    """A column's flat label: "M=4 SR" for a (cell value, metric) pair, else its name."""
+    if isinstance(column, tuple):
+        return f"{names[0]}={_index_text(column[0])} {column[1]}"
+    return str(column)
+
+
 def _plain(table: pd.DataFrame) -> pd.DataFrame:
-    """Means and half-widths side by side under one flat header row ("ours SR", "ours SR ci")."""
+    """Means and half-widths side by side under one flat header row ("M=4 SR", "M=4 SR ci")."""
     ci = table.attrs.get("ci", table * np.nan)
     columns = {}
     for j, column in enumerate(table.columns):
-        label = " ".join(map(str, column)) if isinstance(column, tuple) else str(column)
+        label = _label(column, table.columns.names)
         columns[label] = table.iloc[:, j].to_numpy(dtype=float)
         columns[f"{label} ci"] = ci.iloc[:, j].to_numpy(dtype=float)
     return pd.DataFrame(columns, index=table.index)
 
 
-def _cells(table: pd.DataFrame, bold: str, pm: str) -> pd.DataFrame:
-    """Every cell of ``table`` as text: "mean<pm>ci" (or "mean" where the CI is not finite, "--"
-    where there is no value), wrapped in the ``bold`` format where the table's attrs say."""
-    ci = table.attrs.get("ci", table * np.nan)
+def _cells(table: pd.DataFrame, bold: str, pm: str, ci: bool = True) -> pd.DataFrame:
+    """Every printed cell of ``table`` as text: "mean<pm>ci" (or "mean" where the CI is not
+    finite or ``ci`` is false, "--" where there is no value), wrapped in the ``bold`` format
+    where the table's attrs say. A (value, SR|TT) pair of columns becomes one "SR / TT" cell,
+    headed "<axis>=<value>"."""
+    half_widths = table.attrs.get("ci", table * np.nan)
     best = table.attrs.get("bold", pd.DataFrame(False, table.index, table.columns))
     text = pd.DataFrame("", index=table.index, columns=table.columns, dtype=object)
     for j, column in enumerate(table.columns):
         digits = _decimals(column)
         for i in range(len(table)):
-            mean, half = table.iat[i, j], ci.iat[i, j]
+            mean, half = table.iat[i, j], half_widths.iat[i, j]
             cell = "--" if pd.isna(mean) else f"{mean:.{digits}f}"
-            if not pd.isna(mean) and np.isfinite(half):
+            if ci and not pd.isna(mean) and np.isfinite(half):
                 cell += f"{pm}{half:.{digits}f}"
             text.iat[i, j] = bold.format(cell) if best.iat[i, j] else cell
-    return text
+    if "metric" not in (table.columns.names or []):
+        return text
+    axis = table.columns.names[0]
+    values = list(dict.fromkeys(table.columns.get_level_values(0)))
+    return pd.DataFrame(
+        {
+            f"{axis}={_index_text(v)}": [
+                " / ".join(parts) for parts in zip(text[(v, "SR")], text[(v, "TT")], strict=True)
+            ]
+            for v in values
+        },
+        index=table.index,
+    )
 
 
 def _decimals(column) -> int:
@@ -262,47 +309,29 @@ def _decimals(column) -> int:
     return DECIMALS.get(metric, 2)
 
 
-def markdown(table: pd.DataFrame) -> str:
-    """The table in Markdown: index as leading columns, headers "method metric", best in bold."""
+def markdown(table: pd.DataFrame, ci: bool = True, bold: bool = True, caption: bool = True) -> str:
+    """The table in Markdown: index as leading columns, "SR / TT" cells under "<axis>=<value>"
+    headers, best cells in bold; ``ci=False`` leaves out the CI half-widths, ``bold=False`` the
+    bold marks and ``caption=False`` the caption line."""
     keys = table.index.to_frame(index=False).map(_index_text)
     keys.columns = [str(c) for c in keys.columns]
-    text = _cells(table, "**{}**", " ± ")
-    text.columns = [_header(c) for c in table.columns]
+    text = _cells(table, "**{}**" if bold else "{}", " ± ", ci=ci)
     text = pd.concat([keys, text.reset_index(drop=True)], axis=1)
-    caption = table.attrs.get("caption")
-    body = text.to_markdown(index=False, disable_numparse=True)
-    return (f"{caption}\n\n" if caption else "") + body + "\n"
-
-
-def _header(column) -> str:
-    if isinstance(column, tuple):
-        return " ".join([str(column[0]), LABELS.get(column[1], str(column[1]))])
-    return str(column)
+    align = ["left"] * keys.shape[1] + ["right"] * (text.shape[1] - keys.shape[1])
+    body = text.to_markdown(index=False, disable_numparse=True, colalign=align)
+    title = table.attrs.get("caption") if caption else None
+    return (f"{title}\n\n" if title else "") + body + "\n"
 
 
 def latex(table: pd.DataFrame) -> str:
-    """The table as a booktabs ``tabular``: index as leading columns, a two-row header for
-    (method, metric) columns, best cells in ``\\textbf``, LaTeX specials escaped."""
+    """The table as a booktabs ``tabular``: index as leading columns, "SR / TT" cells under
+    "<axis> = <value>" headers, best cells in ``\\textbf``, LaTeX specials escaped."""
     text = _cells(table, "\\textbf{{{}}}", " $\\pm$ ")
     index = list(table.index.names) if table.index.names[0] is not None else [""]
-    n_index, n_data = len(index), len(table.columns)
-    lines = [f"\\begin{{tabular}}{{{'l' * n_index}{'c' * n_data}}}", "\\toprule"]
-    if isinstance(table.columns, pd.MultiIndex):
-        groups = list(dict.fromkeys(table.columns.get_level_values(0)))
-        widths = [sum(1 for c in table.columns if c[0] == g) for g in groups]
-        top = [
-            f"\\multicolumn{{{w}}}{{c}}{{{escape(g)}}}" for g, w in zip(groups, widths, strict=True)
-        ]
-        lines.append(" & ".join([""] * n_index + top) + " \\\\")
-        start, rules = n_index + 1, []
-        for w in widths:
-            rules.append(f"\\cmidrule(lr){{{start}-{start + w - 1}}}")
-            start += w
-        lines.append(" ".join(rules))
-        second = [escape(LABELS.get(c[1], str(c[1]))) for c in table.columns]
-    else:
-        second = [escape(LABELS.get(str(c), str(c))) for c in table.columns]
-    lines += [" & ".join([escape(str(n)) for n in index] + second) + " \\\\", "\\midrule"]
+    n_index, n_data = len(index), text.shape[1]
+    lines = [f"\\begin{{tabular}}{{{'l' * n_index}{'r' * n_data}}}", "\\toprule"]
+    headers = [escape(LABELS.get(str(c), str(c))).replace("=", " = ") for c in text.columns]
+    lines += [" & ".join([escape(str(n)) for n in index] + headers) + " \\\\", "\\midrule"]
     for i, key in enumerate(table.index):
         keys = key if isinstance(key, tuple) else (key,)
         values = [escape(_index_text(k)) for k in keys] + list(text.iloc[i])
@@ -358,6 +387,7 @@ def write_report(
     out_dir: Path,
     curves: pd.DataFrame | None = None,
     episode: dict | None = None,
+    phases: pd.DataFrame | None = None,
     trials: pd.DataFrame | None = None,
 ) -> dict[str, Path]:
     """Write the whole report into ``out_dir`` and return every file by its path relative to it.
@@ -370,7 +400,11 @@ def write_report(
     grids are in ``results``; training curves, with ``training_curves.csv`` and the final returns
     ``training_returns.csv|md``, when ``curves`` (tidy, from
     :func:`~mtorch.eval.training.read_curves`) is given; trajectories and priorities when
-    ``episode`` (from :func:`~mtorch.eval.figures.record_episode`) is given.
+    ``episode`` (from :func:`~mtorch.eval.figures.record_episode`) is given. ``phases`` (from
+    :func:`~mtorch.eval.training.read_phases`) shades the training phases on the curves and is
+    written as ``training_phases.csv``. Pages: ``summary.md`` (the compact summary and the
+    study's claims, :func:`summary_markdown`, which the README embeds) and ``report.md`` (every
+    table and figure, :func:`results_page`, which is docs/results.md for the published results).
     """
     out_dir = Path(out_dir)
     paths = list(write_results(results, out_dir).values())
@@ -396,8 +430,14 @@ def write_report(
                 out_dir / "training_curves.csv", lambda tmp: curves.to_csv(tmp, index=False)
             )
         )
-        paths += figures.training_curves(curves, fig_dir)
-    if curves is not None and {"train/R1", "train/R2"} <= set(curves["metric"]):
+        if phases is not None and len(phases):
+            paths.append(
+                atomic_write(
+                    out_dir / "training_phases.csv", lambda tmp: phases.to_csv(tmp, index=False)
+                )
+            )
+        paths += figures.training_curves(curves, fig_dir, phases=phases)
+    if _has_returns(curves):
         returns = final_returns(curves)
         paths.append(
             atomic_write(
@@ -415,9 +455,391 @@ def write_report(
         paths += figures.trajectories(episode, fig_dir)
         paths += figures.priorities(episode, fig_dir)
         paths += figures.animate(episode, fig_dir)  # a GIF of the episode, when pillow is there
+    returns = final_returns(curves) if _has_returns(curves) else None
+    paths.append(atomic_write_text(out_dir / "summary.md", summary_markdown(agg, returns)))
+    figure_names = {p.name for p in paths if p.parent == fig_dir}
+    paths.append(
+        atomic_write_text(
+            out_dir / "report.md", results_page(agg, returns, "figures", figure_names)
+        )
+    )
     return {str(path.relative_to(out_dir)): path for path in paths}
 
 
 def _aggregate_markdown(agg: pd.DataFrame) -> str:
     note = "Mean and 95% CI half-width (`_ci`, Student t) over training seeds; TT, t_a in s.\n\n"
     return note + agg.to_markdown(index=False, floatfmt=".3g") + "\n"
+
+
+def _has_returns(curves: pd.DataFrame | None) -> bool:
+    return curves is not None and {"train/R1", "train/R2"} <= set(curves["metric"])
+
+
+# --------------------------------------------------------------------------------------------
+# Pages: the README's summary, the study's claims and docs/results.md, all from the results
+# --------------------------------------------------------------------------------------------
+
+STUDY_METHODS = ("ours", "local", "nocom", "nodynamics", "nearest", "one", "nearest_one")
+"""The study's methods; handset and eager_handset are ours and stay out of its claims."""
+SUMMARY_LEAVES_OUT = ("handset",)
+"""Methods the README's summary leaves to docs/results.md (SPEC §5's hand-set action, which
+eager_handset supersedes), to keep it short."""
+README_BEGIN = "<!-- results:begin -->"
+README_END = "<!-- results:end -->"
+REGENERATE = "python -m mtorch.eval.report outputs/reference"
+"""The command that regenerates the published report, docs/results.md and the README's summary."""
+FIGURES = {
+    "training_curves.png": "Training curves: R1, R2 and the held-out SR and TT against frames, "
+    "each training phase shaded.",
+    "sr_tt_vs_m.png": "SR and TT against M (grid A, P = 0.5).",
+    "sr_tt_vs_p.png": "SR and TT against P (grid B, N = 6, M = 10).",
+    "trajectories.png": "One episode at (N, M) = (6, 10): robot and object paths, and where "
+    "each robot sent or listened to priorities.",
+    "priorities.png": "Each robot's priorities over the objects at four moments of that episode.",
+    "episode.gif": "That episode, animated.",
+}
+
+
+def _cells_of(agg: pd.DataFrame) -> pd.DataFrame:
+    """One row per (N, M, P) and method: a cell both grids hold (B's P = 0.5 is A's (6, 10))
+    counts once."""
+    return agg.drop_duplicates(["N", "M", "P", "method"])
+
+
+def returns_markdown(returns: pd.DataFrame) -> str:
+    """The final training returns (:func:`~mtorch.eval.training.final_returns`) as Markdown:
+    "mean ± std" over seeds."""
+    table = pd.DataFrame(
+        {
+            "method": returns["method"],
+            "R1": [f"{m:.2f} ± {s:.2f}" for m, s in zip(returns.R1_mean, returns.R1_std)],
+            "R2": [f"{m:.2f} ± {s:.2f}" for m, s in zip(returns.R2_mean, returns.R2_std)],
+            "seeds": returns["seeds"].astype(int).astype(str),
+        }
+    )
+    return table.to_markdown(index=False, disable_numparse=True, colalign=["left"] + ["right"] * 3)
+
+
+def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> str:
+    """The compact summary the README embeds: both grids as "SR / TT" means (methods as rows,
+    readable at 100 columns) and one line per study claim with its verdict (:func:`claims`)."""
+    tables = study_tables(agg[~agg["method"].isin(SUMMARY_LEAVES_OUT)])
+    trials = int(agg["trials"].max())
+    seeds = int(agg["seeds"].max())
+    left_out = sorted(set(SUMMARY_LEAVES_OUT) & set(agg["method"]))
+    intro = (
+        f"SR / TT (s) per cell: SR is the fraction of the {trials} trials solved within the "
+        "horizon, TT the mean time to deliver every object over the solved ones"
+        + (f"; learned methods: mean over {seeds} training seeds." if seeds else ".")
+        + " Confidence intervals, the best cells"
+        + (f" and {', '.join(left_out)}" if left_out else "")
+        + ": [docs/results.md](docs/results.md)."
+    )
+    lines = [*textwrap.wrap(intro, width=100, break_on_hyphens=False), ""]
+    names = {
+        "grid_a": "Grid A, scalability (P = 0.5)",
+        "grid_b": "Grid B, versatility (N = 6, M = 10)",
+    }
+    for name, title in names.items():
+        if name in tables:
+            lines += [
+                f"**{title}**",
+                "",
+                markdown(tables[name], ci=False, bold=False, caption=False),
+            ]
+    lines += ["**The study's claims against these results**", ""]
+    lines += claims(agg, returns)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _wrap(number: int, text: str) -> list[str]:
+    return textwrap.wrap(
+        text,
+        width=100,
+        initial_indent=f"{number}. ",
+        subsequent_indent="   ",
+        break_on_hyphens=False,
+    )
+
+
+def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
+    """One numbered Markdown item (wrapped at 100 columns) per claim of the study (SPEC §4),
+    each with the numbers it rests on and a verdict by a stated rule, computed from ``agg``
+    (and ``returns`` for the training claim). Only the study's methods count."""
+    cells = _cells_of(agg[agg["method"].isin(STUDY_METHODS)])
+    key = ["N", "M", "P"]
+    n_cells = len(cells.drop_duplicates(key))
+    out: list[str] = []
+
+    # 1. Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1
+    falls, losing = [], True
+    for method in ("nearest", "local"):
+        mine = cells[cells["method"] == method]
+        parts = []
+        for label, sel, axis in (
+            ("N=3, M 4→10", (mine.grid == "A") & (mine.N == 3), "M"),
+            ("N=6, M 4→10", (mine.grid == "A") & (mine.N == 6), "M"),
+        ):
+            line = mine[sel].sort_values(axis)
+            if len(line) > 1:
+                parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} ({label})")
+                losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
+        line = agg[(agg.grid == "B") & (agg.method == method)].sort_values("P")
+        if len(line) > 1:
+            parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} (P 0→1)")
+            losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
+        if parts:
+            falls.append(f"{method} SR {', '.join(parts)}")
+    keep = []
+    for method in ("one", "nearest_one", "ours"):
+        sr = cells[cells["method"] == method]["SR"]
+        if len(sr):
+            full = int(np.isclose(sr, 1.0).sum())
+            keep.append(f"{method} solves every trial in {full} of {len(sr)} cells")
+            if full < len(sr):
+                keep[-1] += f" (lowest {sr.min():.3f})"
+    kept = all(np.isclose(cells[cells.method.isin(["one", "nearest_one", "ours"])].SR, 1.0))
+    verdict = (
+        "Confirmed" if losing and kept else ("Partly confirmed" if losing or kept else "Refuted")
+    )
+    out += _wrap(
+        1,
+        f"*Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.* "
+        f"**{verdict}**: {'; '.join(falls)}; {'; '.join(keep)}.",
+    )
+
+    # 2. One has the longest TT
+    longest = cells.loc[cells.groupby(key)["TT"].idxmax().dropna()]
+    one_longest = int((longest["method"] == "one").sum())
+    verdict = (
+        "Confirmed"
+        if one_longest == n_cells
+        else ("Partly confirmed" if one_longest else "Refuted")
+    )
+    out += _wrap(
+        2,
+        f"*One has the longest TT.* **{verdict}**: longest in {one_longest} of {n_cells} cells.",
+    )
+
+    # 3. Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell
+    best = best_cells(cells.assign(grid="all"))
+    wins = int(
+        (
+            best[(best.method == "ours")]["TT_best"]
+            & np.isclose(best[best.method == "ours"].SR, 1.0)
+        ).sum()
+    )
+    wide = cells.pivot_table(index=key, columns="method", values="TT")
+    faster = (
+        int((wide["ours"] < wide["nearest_one"]).sum())
+        if {"ours", "nearest_one"} <= set(wide)
+        else 0
+    )
+    rate = wins / n_cells if n_cells else 0.0
+    verdict = (
+        "Confirmed" if rate >= 0.8 else ("Partly confirmed" if rate >= 0.5 else "Not reproduced")
+    )
+    text = (
+        f"*Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.* "
+        f"**{verdict}**: Ours is the fastest fully successful study method in {wins} of "
+        f"{n_cells} cells, and faster than Nearest-one in {faster} of {n_cells}"
+    )
+    if "eager_handset" in set(agg["method"]):
+        mine = _cells_of(agg)
+        wide_all = mine.pivot_table(index=key, columns="method", values="TT")
+        expert = int((wide_all["ours"] < wide_all["eager_handset"]).sum())
+        text += f" (faster than its cloning expert eager_handset in {expert})"
+    out += _wrap(3, text + ".")
+
+    # 4. Training: R1 and R2 of Ours > Local > No-com, No-dynamics lowest
+    order = ["ours", "local", "nocom", "nodynamics"]
+    if returns is not None and set(order) <= set(returns["method"]):
+        r = returns.set_index("method").loc[order]
+        r1 = ", ".join(f"{m} {r.R1_mean[m]:.2f} ± {r.R1_std[m]:.2f}" for m in order)
+        ordered = all((r[c].diff().dropna() < 0).all() for c in ("R1_mean", "R2_mean"))
+        close = [
+            f"{a} vs {b}"
+            for a, b in itertools.pairwise(order)
+            if r.R1_mean[a] - r.R1_mean[b] < max(r.R1_std[a], r.R1_std[b])
+        ]
+        verdict = "Order confirmed" if ordered else "Order not reproduced"
+        text = (
+            f"*In training Ours gets higher R1 and R2 than Local > No-com; No-dynamics is lowest.* "
+            f"**{verdict}** (R1 {r1}; R2 in the {'same' if ordered else 'other'} order)"
+        )
+        if close:
+            text += f"; within one seed std of each other: {', '.join(close)}"
+        out += _wrap(4, text + "; chattering was not measured.")
+    else:
+        out += _wrap(
+            4, "*Training returns: Ours > Local > No-com > No-dynamics.* Not measured here."
+        )
+
+    # 5. Ours carries objects in parallel more than Nearest-one (higher t_a)
+    n, m, p = T_A_CELL
+    at = cells[(cells.N == n) & (cells.M == m) & np.isclose(cells.P, p)].set_index("method")
+    if {"ours", "nearest_one"} <= set(at.index):
+        ours, rule = at.loc["ours"], at.loc["nearest_one"]
+        verdict = "Confirmed" if ours.t_a > rule.t_a else "Refuted"
+        ci = f" ± {ours.t_a_ci:.1f}" if np.isfinite(ours.t_a_ci) else ""
+        out += _wrap(
+            5,
+            f"*Ours carries objects in parallel more than Nearest-one (higher t_a).* "
+            f"**{verdict}**: t_a at (N, M, P) = ({n}, {m}, {p:g}) is {ours.t_a:.1f}{ci} s for "
+            f"Ours against {rule.t_a:.1f} s for Nearest-one (the study: 60 s against 49 s).",
+        )
+    return out
+
+
+def results_page(
+    agg: pd.DataFrame,
+    returns: pd.DataFrame | None,
+    figure_dir: str,
+    figure_names: set[str] | None = None,
+) -> str:
+    """The full results page (docs/results.md for the published results): every study table with
+    its CIs and bold best cells, t_a, the final training returns, the claims and the figures,
+    linked under ``figure_dir`` (those in ``figure_names``; all of :data:`FIGURES` if None)."""
+    tables = study_tables(agg)
+    trials, seeds = int(agg["trials"].max()), int(agg["seeds"].max())
+    lines = [
+        "# Results",
+        "",
+        f"<!-- generated by `{REGENERATE}` (mtorch/eval/report.py: results_page); do not edit -->",
+        "",
+        (
+            f"Every number on this page is computed from the published results in "
+            f"[`outputs/reference/`](../outputs/reference/) ({trials} trials per cell, the same "
+            f"trials for every method; learned methods trained with {seeds} seeds). Learned "
+            "methods: mean ± 95% Student t confidence interval over the training seeds. Scripted "
+            "methods are deterministic given the trial seeds (One's random draws are seeded). "
+            "The same tables as CSV and LaTeX (`tables.tex` compiles on its own) are in that "
+            "folder."
+        ),
+        "",
+    ]
+    for name in ("grid_a", "grid_b", "t_a"):
+        if name in tables:
+            lines += [markdown(tables[name])]
+    if returns is not None and len(returns):
+        lines += [
+            (
+                "Final training returns: each run's last 10% of logged points, then mean ± std "
+                "over seeds. In an ES phase these are the returns of the population's trials at "
+                "the training cell, which run to completion or the horizon (R1 is the number of "
+                "objects delivered); they compare across methods trained the same way."
+            ),
+            "",
+            returns_markdown(returns),
+            "",
+        ]
+    lines += ["## The study's claims", ""] + claims(agg, returns) + ["", "## Figures", ""]
+    for name, caption in FIGURES.items():
+        if figure_names is None or name in figure_names:
+            lines += [f"{caption}", "", f"![{caption}]({figure_dir}/{name})", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# Regenerating a published report, docs/results.md and the README's summary
+# --------------------------------------------------------------------------------------------
+
+
+def read_published(reference: Path) -> tuple[pd.DataFrame, pd.DataFrame | None]:
+    """The tidy results and training curves of a published folder (``publish=<dir>``)."""
+    reference = Path(reference)
+    results = pd.read_csv(reference / "results.csv").astype({"seed": "Int64"})
+    path = reference / "training_curves.csv"
+    curves = pd.read_csv(path) if path.is_file() else None
+    return results, curves
+
+
+def render_docs(reference: Path, repo: Path) -> dict[Path, str]:
+    """What :func:`update_docs` writes: ``docs/results.md`` and the README with its summary
+    between :data:`README_BEGIN` and :data:`README_END` replaced, from ``reference``'s results."""
+    reference, repo = Path(reference), Path(repo)
+    results, curves = read_published(reference)
+    agg = aggregate(results)
+    returns = final_returns(curves) if _has_returns(curves) else None
+    figure_dir = reference / "figures"
+    names = {p.name for p in figure_dir.iterdir()} if figure_dir.is_dir() else set()
+    relative = os.path.relpath(figure_dir, repo / "docs")
+    readme = (repo / "README.md").read_text()
+    begin, end = readme.index(README_BEGIN) + len(README_BEGIN), readme.index(README_END)
+    summary = summary_markdown(agg, returns)
+    return {
+        repo / "docs" / "results.md": results_page(agg, returns, relative, names),
+        repo / "README.md": readme[:begin] + "\n" + summary + readme[end:],
+    }
+
+
+def update_docs(reference: Path, repo: Path) -> list[Path]:
+    """Rewrite docs/results.md and the README's summary from the published ``reference``."""
+    return [atomic_write_text(path, text) for path, text in render_docs(reference, repo).items()]
+
+
+def reference_episode(reference: Path, method: str = "ours", train_seed: int = 0) -> dict | None:
+    """One episode at (N, M) = (6, 10) of the published ``method`` actor of ``train_seed``,
+    trial seed 0, for the trajectory and priority figures (None when it is not published)."""
+    import torch
+
+    from mtorch.config import MethodConfig
+    from mtorch.envs import TransportConfig
+    from mtorch.modules import checkpoint_path, make_policy
+
+    checkpoints = Path(reference) / "checkpoints"
+    path = checkpoint_path(checkpoints, method, train_seed)
+    if not path.is_file():
+        return None
+    config = MethodConfig(**torch.load(path, weights_only=False)["config"]["method"])
+    env_cfg = config.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
+    policy = make_policy(
+        method, config, env_cfg, checkpoint_dir=str(checkpoints), train_seed=train_seed
+    )
+    return figures.record_episode(
+        env_cfg, policy, seed=0, steps=env_cfg.horizon, method=method, train_seed=train_seed
+    )
+
+
+def regenerate(reference: Path, repo: Path, figures_too: bool = True) -> list[Path]:
+    """Rewrite a published folder's report (tables, pages and, with ``figures_too``, figures)
+    from its own results.csv, training_curves.csv and configs, then docs/results.md and the
+    README's summary. The published actors and configs are left as they are."""
+    from mtorch.eval.training import published_phases
+
+    reference = Path(reference)
+    results, curves = read_published(reference)
+    phases = (
+        published_phases(reference / "configs" / "train", curves) if curves is not None else None
+    )
+    written = []
+    if figures_too:
+        episode = reference_episode(reference)
+        written += list(write_report(results, reference, curves, episode, phases).values())
+    return written + update_docs(reference, repo)
+
+
+def parser():
+    """The command line of ``python -m mtorch.eval.report``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m mtorch.eval.report",
+        description="Regenerate a published folder's report from its own results, then "
+        "docs/results.md and the README's results summary.",
+    )
+    parser.add_argument("reference", type=Path, help="a published folder (outputs/reference)")
+    parser.add_argument("--repo", type=Path, default=Path(__file__).resolve().parents[2])
+    parser.add_argument("--no-figures", action="store_true", help="only the docs and README")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m mtorch.eval.report <published dir> [--no-figures]``: :func:`regenerate`."""
+    args = parser().parse_args(argv)
+    for path in regenerate(args.reference, args.repo, figures_too=not args.no_figures):
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

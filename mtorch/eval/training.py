@@ -1,30 +1,117 @@
-"""Training curves and final returns of a tree of training runs (``<root>/<method>/seed<k>/``)."""
+"""Training curves, training phases and final returns of a tree of training runs.
+
+A run is a folder ``<root>/<method>/.../seed<k>/`` holding the torchrl CSV logger's
+``train/scalars/<metric>.csv`` (frames, value) and Hydra's ``.hydra/config.yaml``. The logged
+frames count the frames of the MADDPG (or other RL) phase and then of the ES phase; the warm
+start's cloning frames come before them and are not counted, so :func:`read_phases` puts each
+phase on one axis of environment frames that starts at 0 with the warm start.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pandas as pd
+import yaml
 
 CURVES = ("train/R1", "train/R2", "train/delivered", "eval/SR", "eval/TT")
+RL_MARKER = "train/sigma"
+"""Logged at every collected batch of the RL phase and in no other phase: its frames span it."""
+PHASE_COLUMNS = ["method", "seed", "phase", "start", "end"]
+
+
+def runs(root: str | Path) -> list[tuple[str, int, Path]]:
+    """(method, seed, run folder) of every run under ``root`` that logged scalars, sorted. The
+    method is the first folder under ``root``; the seed is the run folder's ``seed<k>``."""
+    found = []
+    for scalars in sorted(Path(root).rglob("train/scalars")):
+        run = scalars.parent.parent
+        if not run.name.startswith("seed"):
+            continue
+        method = run.relative_to(root).parts[0]
+        found.append((method, int(run.name.removeprefix("seed")), run))
+    return found
+
+
+def _read(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, header=None, names=["frames", "value"])
 
 
 def read_curves(root: str | Path) -> pd.DataFrame:
-    """Every logged curve of every run under ``root``, tidy: method, seed, metric, frames, value."""
+    """Every logged curve of every run under ``root``, tidy: method, seed, metric, frames, value
+    (frames as logged: the warm start's are not counted)."""
     frames = []
-    for run in sorted(Path(root).glob("*/seed*")):
+    for method, seed, run in runs(root):
         scalars = run / "train" / "scalars"
         for metric in CURVES:
             path = scalars / f"{metric}.csv"
             if not path.is_file():
                 continue
-            curve = pd.read_csv(path, header=None, names=["frames", "value"])
-            curve["method"], curve["seed"] = run.parent.name, int(run.name.removeprefix("seed"))
-            curve["metric"] = metric
+            curve = _read(path)
+            curve["method"], curve["seed"], curve["metric"] = method, seed, metric
             frames.append(curve)
     if not frames:
         raise FileNotFoundError(f"no training runs with logged curves under {root}")
     return pd.concat(frames, ignore_index=True)[["method", "seed", "metric", "frames", "value"]]
+
+
+def run_phases(config: dict, curves: pd.DataFrame, rl_frames: float | None = None) -> list[dict]:
+    """The phases of one run on the frames axis that starts at 0 with the warm start.
+
+    ``config`` is the run's resolved config (``.hydra/config.yaml``), ``curves`` its logged curves
+    (tidy, one run), ``rl_frames`` the last frame at which its RL phase logged
+    :data:`RL_MARKER` (None: none logged; the config's ``algo.total_frames`` is used). Returns
+    dicts ``phase`` (label), ``start``, ``end`` (frames): "warm start" (behaviour cloning of
+    ``algo.warm_start``, ``algo.warm_start_frames`` long) when there is one, the RL phase when it
+    ran ("MADDPG", or ``algo.name`` upper-cased, e.g. "MAPPO"), "ES" from there to the last logged
+    frame when ``algo.es_iterations`` > 0.
+    """
+    algo = config.get("algo", {})
+    warm = algo.get("warm_start", "none") not in (None, "none")
+    offset = float(algo.get("warm_start_frames", 0)) if warm else 0.0
+    rl = float(rl_frames if rl_frames is not None else algo.get("total_frames", 0))
+    last = float(curves["frames"].max()) if len(curves) else rl
+    phases = []
+    if warm:
+        phases.append(
+            {"phase": f"warm start (clone of {algo['warm_start']})", "start": 0.0, "end": offset}
+        )
+    if rl > 0:
+        name = str(algo.get("name") or "maddpg").upper()  # PPO configs name their variant
+        phases.append({"phase": name, "start": offset, "end": offset + rl})
+    if algo.get("es_iterations", 0) and last > rl:
+        phases.append({"phase": "ES", "start": offset + rl, "end": offset + last})
+    return phases
+
+
+def read_phases(root: str | Path, curves: pd.DataFrame | None = None) -> pd.DataFrame:
+    """:func:`run_phases` of every run under ``root`` (each run's ``.hydra/config.yaml`` and its
+    logged :data:`RL_MARKER`), tidy: method, seed, phase, start, end (frames)."""
+    curves = read_curves(root) if curves is None else curves
+    rows = []
+    for method, seed, run in runs(root):
+        config_path = run / ".hydra" / "config.yaml"
+        if not config_path.is_file():
+            continue
+        marker = run / "train" / "scalars" / f"{RL_MARKER}.csv"
+        rl_frames = float(_read(marker)["frames"].max()) if marker.is_file() else None
+        mine = curves[(curves["method"] == method) & (curves["seed"] == seed)]
+        for phase in run_phases(yaml.safe_load(config_path.read_text()), mine, rl_frames):
+            rows.append({"method": method, "seed": seed, **phase})
+    return pd.DataFrame(rows, columns=PHASE_COLUMNS)
+
+
+def published_phases(config_dir: str | Path, curves: pd.DataFrame) -> pd.DataFrame:
+    """:func:`run_phases` of a published reproduction, from its resolved training configs
+    ``<config_dir>/<method>/seed<k>.yaml`` and its ``training_curves.csv`` (``curves``). The
+    RL phase's length comes from the config (the published curves keep no RL marker)."""
+    rows = []
+    for path in sorted(Path(config_dir).glob("*/seed*.yaml")):
+        method, seed = path.parent.name, int(path.stem.removeprefix("seed"))
+        mine = curves[(curves["method"] == method) & (curves["seed"] == seed)]
+        for phase in run_phases(yaml.safe_load(path.read_text()), mine):
+            rows.append({"method": method, "seed": seed, **phase})
+    return pd.DataFrame(rows, columns=PHASE_COLUMNS)
 
 
 def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:

@@ -22,9 +22,8 @@ template: |-
     mtorch-train -m +sweep=train                           # every learned method x 3 seeds
 
   == Config groups (group=option) ==
-    method          eager_handset, handset, local, nearest, nearest_one, nocom, nodynamics,
-                    one, ours (only the learned ones train: ours, local, nocom, nodynamics)
-    algo            es, maddpg, maddpg_bc, maddpg_handset
+    method          ours, local, nocom, nodynamics (the learned methods)
+    algo            es, maddpg, maddpg_bc, maddpg_handset, mappo, ippo (from scratch)
     env             transport
     +sweep          train (with -m)
     hydra/launcher  local_parallel, local_submitit, slurm (with -m; pip install -e ".[sweep]")
