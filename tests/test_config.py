@@ -27,6 +27,7 @@ EXPECTED_METHODS = {
     "nearest_one": ("nearest_one", True, True, True),
     "handset": ("handset", True, True, True),
     "eager_handset": ("eager_handset", True, True, True),
+    "oracle": ("oracle", True, True, True),
 }
 """SPEC §3's methods (and the hand-set ones) as the flags each YAML should come out with."""
 
@@ -34,8 +35,9 @@ EXPECTED_GRIDS = {
     "a": [(n, m, 0.5) for n in (3, 6) for m in (4, 6, 8, 10)],
     "b": [(6, 10, p) for p in (0.0, 0.25, 0.5, 0.75, 1.0)],
     "train_cell": [(3, 6, 0.5)],
+    "c": [(n, m, 0.5) for n in (12, 24) for m in (20, 40)],
 }
-"""SPEC §4's grids."""
+"""SPEC §4's grids, and grid C (large teams, [ours])."""
 
 
 # --------------------------------------------------------------------------------------------
