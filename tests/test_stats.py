@@ -136,6 +136,10 @@ def test_gap_table_measures_the_share_of_the_oracle_gap():
     assert gap.iloc[0].tolist() == pytest.approx([0.4, -0.2])
     assert gap.attrs["sr"].iloc[0].tolist() == [1.0, 0.5]
     assert gap_table(results[results["method"] != "oracle"]).empty
+    assert gap_table(results[results["method"].isin(["oracle", "nearest_one"])]).empty
+    # no gap to close (the oracle no faster than Nearest-one): no share
+    slow_oracle = results.assign(TT=results["TT"].where(results["method"] != "oracle", 250.0))
+    assert gap_table(slow_oracle).isna().all().all()
 
 
 def test_write_stats_writes_the_tables_it_has_inputs_for(tmp_path):

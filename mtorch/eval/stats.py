@@ -241,16 +241,16 @@ def gap_table(results: pd.DataFrame, reference: str = REFERENCE, bound: str = BO
     tt = mean["TT"].unstack("method")
     sr = mean["SR"].unstack("method")
     methods = [m for m in dict.fromkeys(results["method"]) if m not in (reference, bound)]
-    if reference not in tt or bound not in tt:
+    if reference not in tt or bound not in tt or not methods:
         empty = pd.DataFrame(columns=methods, dtype=float)
         empty.attrs["sr"] = empty.copy()
         return empty
     cells = tt[reference].notna() & tt[bound].notna()
     gap = (tt[reference] - tt[bound])[cells]
+    gap = gap.where(gap > 0)  # no gap to close: NaN shares
     share = tt.loc[cells, methods].rsub(tt.loc[cells, reference], axis=0).div(gap, axis=0)
-    share = share.where(gap.gt(0), axis=0) if len(share) else share
-    share = share.reindex(columns=methods).rename_axis(columns=None)
-    share.attrs["sr"] = sr.loc[cells].reindex(columns=methods).rename_axis(columns=None)
+    share = share.rename_axis(columns=None)
+    share.attrs["sr"] = sr.loc[cells, methods].rename_axis(columns=None)
     return share
 
 
