@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -181,3 +182,22 @@ def test_scale_table_reads_results_that_predate_the_wall_time_column():
     ).assign(SR=1.0, TT=90.0, t_a=3.0)
     table = scale_table(results)
     assert table["wall_s"].isna().all() and table["seeds"].tolist() == [0]
+
+
+def test_the_report_writes_the_stats_tables_from_a_real_evaluation(tiny_eval_cfg, tmp_path):
+    from mtorch.eval import evaluate
+    from mtorch.eval.report import write_report
+
+    cfg = dataclasses.replace(
+        tiny_eval_cfg,
+        env=dataclasses.replace(tiny_eval_cfg.env, horizon=300),  # long enough to solve some
+        methods=[*tiny_eval_cfg.methods, "oracle"],
+        per_trial=True,
+    )
+    results = evaluate(cfg, tmp_path / "eval")
+    trials = pd.read_csv(tmp_path / "eval" / "trials.csv")
+    written = write_report(results, tmp_path / "report", trials=trials)
+    assert {"paired.md", "paired.csv", "oracle_gap.md", "oracle_gap.tex"} <= set(written)
+    paired = pd.read_csv(tmp_path / "report" / "paired.csv")
+    assert set(paired["method"]) == {"nearest", "one", "handset", "oracle"}
+    assert (paired["trials"] == cfg.trials).all()
