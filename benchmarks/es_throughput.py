@@ -33,7 +33,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from mtorch.es import EvolutionStrategies, PopulationPolicy, repeated_trials
+    from mtorch.algos.es import EvolutionStrategies, PopulationPolicy, repeated_trials
     from mtorch.eval.evaluate import run_trials
     from mtorch.modules.actor import load_actor
 

@@ -31,6 +31,8 @@ EXPERTS = ("handset", "eager_handset")  # scripted priority actions a learned ac
 class MethodConfig:
     """One method of SPEC §3: which policy acts, and the environment variant it acts in."""
 
+    name: str = ""
+    """The method's name, which its YAML in conf/method/ sets; checkpoints record it."""
     policy: str = "learned"
     """"learned" (an actor checkpoint) or a scripted policy: nearest, one, nearest_one, handset."""
     global_comm: bool = True
@@ -178,6 +180,9 @@ class EvalConfig:
 class AlgoConfig:
     """MADDPG from torchrl parts. Starting point: the study's settings (SPEC §2)."""
 
+    name: str = "maddpg"
+    """The recipe's name (its YAML in conf/algo/ sets it); checkpoints record it."""
+
     num_envs: int = 256
     """Scenarios collected in parallel (one batched env)."""
     collect_steps: int = 16
@@ -240,7 +245,7 @@ class AlgoConfig:
     """Frames during which only the critic is updated (lets it learn the warm-started policy's
     value before its gradient steers the actor)."""
     es_iterations: int = 0
-    """Iterations of evolution-strategies fine-tuning after MADDPG (mtorch/es.py) [ours]; 0 skips
+    """Iterations of evolution-strategies fine-tuning after MADDPG (mtorch/algos/es.py) [ours]; 0 skips
     the phase."""
     es_frames: int = 0
     """Frames (scenario steps) the ES phase may roll: it ends after the iteration that reaches

@@ -206,7 +206,7 @@ def _example_episode(cfg: ReproduceConfig, output_dir: Path) -> dict | None:
     path = checkpoint_path(output_dir / "train", name, seed)
     if not path.is_file():
         return None
-    method = MethodConfig(**torch.load(path, weights_only=False)["config"]["method"])
+    method = MethodConfig(**torch.load(path, weights_only=True)["config"]["method"])
     env_cfg = method.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
     policy = make_policy(
         name, method, env_cfg, checkpoint_dir=str(output_dir / "train"), train_seed=seed

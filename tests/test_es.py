@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from test_train import actor_params, compose_train
 
 from mtorch.envs import TransportConfig, TransportEnv
-from mtorch.es import (
+from mtorch.algos.es import (
     EvolutionStrategies,
     PopulationPolicy,
     rank_gradient,
@@ -99,7 +99,7 @@ def test_es_phase_moves_the_actor_and_keeps_the_best(tmp_path):
     after = actor_params(tmp_path / "es" / "checkpoints" / "actor.pt")
     assert any(not torch.equal(before[k], after[k]) for k in before)  # same seed: ES moved it
     assert metrics["es/iterations"] == 3 and 0.0 <= metrics["eval/SR"] <= 1.0
-    best = torch.load(tmp_path / "es" / "checkpoints" / "best.pt", weights_only=False)
+    best = torch.load(tmp_path / "es" / "checkpoints" / "best.pt", weights_only=True)
     assert best["config"]["algo"]["es_iterations"] == 3
     scalars = tmp_path / "es" / "train" / "scalars"
     assert (scalars / "es" / "cost_mean.csv").is_file() and (scalars / "train" / "R1.csv").is_file()

@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from mtorch.config import MethodConfig, TrainConfig
 from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.modules.actor import load_actor, make_actor, make_critic
-from mtorch.train import _save_actor
+from mtorch.train import save_actor
 
 CFG = TransportConfig(n_robots=3, n_objects=6)
 
@@ -86,7 +86,7 @@ def test_checkpoint_round_trip_and_any_n(tmp_path):
         for p in actor.parameters():
             p.add_(0.01 * torch.randn_like(p))
     path = tmp_path / "actor.pt"
-    _save_actor(path, actor, cfg, CFG)
+    save_actor(path, actor, {"depth": 4, "num_cells": 64, "action_margin": 0.05}, cfg, CFG)
     loaded = load_actor(path, CFG)
     td = env.reset()
     assert torch.equal(
@@ -101,7 +101,7 @@ def test_checkpoint_round_trip_and_any_n(tmp_path):
 def test_checkpoint_with_another_observation_layout_fails(tmp_path):
     env = TransportEnv(CFG, num_envs=1)
     path = tmp_path / "actor.pt"
-    _save_actor(path, make_actor(env, 2, 8), TrainConfig(), CFG)
+    save_actor(path, make_actor(env, 2, 8), {"depth": 2, "num_cells": 8}, TrainConfig(), CFG)
     nocom = MethodConfig(global_comm=False, observe_priorities=False).env_config(CFG)
     with pytest.raises(ValueError, match="observation layout.*obs_dim"):
         load_actor(path, nocom)

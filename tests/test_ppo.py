@@ -90,8 +90,7 @@ def test_loss_decreases_on_a_fixed_batch():
     cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12"])
     torch.manual_seed(0)
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
-    actor, _ = ppo.make_actor(env, cfg.algo)
-    learner = ppo.PPO(cfg.algo, env, actor, "cpu")
+    learner = ppo.PPO(cfg.algo, env, "cpu")
     learner.start()
     data = with_agent_done(next(learner._batches), env).reshape(-1)
     with torch.no_grad():
@@ -135,8 +134,7 @@ def test_a_deadlock_costs_return_that_the_value_targets_see(set_state):
     untrained value only at the truncation), so the test reads the return, not the critic."""
     cfg = compose_ppo(["env.n_robots=3", "env.n_objects=2", "env.horizon=120", "algo.gae_lambda=1"])
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=1, seed=0)
-    actor, _ = ppo.make_actor(env, cfg.algo)
-    learner = ppo.PPO(cfg.algo, env, actor, "cpu")
+    learner = ppo.PPO(cfg.algo, env, "cpu")
     start = {
         "robot_pos": [[[8.2, 5.0], [8.5, 5.3], [1.5, 5.3]]],
         "object_pos": [[[8.5, 5.0], [1.5, 5.0]]],
@@ -206,7 +204,7 @@ def test_schedules_are_linear_over_the_budget():
 def test_stored_log_prob_matches_the_distribution():
     cfg = compose_ppo([])
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=4, seed=0)
-    actor, _ = ppo.make_actor(env, cfg.algo)
+    actor = ppo.PPO(cfg.algo, env, "cpu").actor
     td = actor(env.reset())
     dist = actor.get_dist(td)
     assert torch.allclose(dist.log_prob(td.get(env.action_key)), td.get(LOG_PROB))

@@ -14,11 +14,13 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
+from mtorch.algos.maddpg import STEPS, STORED_KEYS, Transitions
+from mtorch.algos.rollout import with_agent_done
 from mtorch.config import CONF_DIR, EvalConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate
 from mtorch.modules.scripted import HandsetPolicy
-from mtorch.train import STEPS, STORED_KEYS, _Transitions, _with_agent_done, train
+from mtorch.train import train
 
 register_configs()
 
@@ -66,7 +68,7 @@ def run_cli(args: list[str], cwd) -> subprocess.CompletedProcess:
 
 
 def actor_params(path) -> dict[str, torch.Tensor]:
-    return torch.load(path, weights_only=False)["actor"]
+    return torch.load(path, weights_only=True)["actor"]
 
 
 def test_cli_trains_one_run_with_overrides(tmp_path):
@@ -76,7 +78,7 @@ def test_cli_trains_one_run_with_overrides(tmp_path):
     assert {"actor.pt", "best.pt", "last.pt"} <= {p.name for p in ckpt.iterdir()}
     scalars = tmp_path / "run" / "train" / "scalars"
     assert (scalars / "train" / "R1.csv").is_file() and (scalars / "eval" / "SR.csv").is_file()
-    saved = torch.load(ckpt / "last.pt", weights_only=False)
+    saved = torch.load(ckpt / "last.pt", weights_only=True)
     assert saved["config"]["method"]["global_comm"] is False and saved["config"]["seed"] == 3
 
 
@@ -109,10 +111,10 @@ def test_n_step_transitions_sum_rewards_and_stop_at_episode_end():
     cfg = compose_train(["env.horizon=5", f"algo.n_steps={n}", f"algo.gamma={gamma}"])
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=2, seed=0)
     rollout = env.rollout(steps, HandsetPolicy(2), break_when_any_done=False)
-    rollout = _with_agent_done(rollout, env)
+    rollout = with_agent_done(rollout, env)
     buffer = ReplayBuffer(storage=LazyTensorStorage(100))
     stored = STORED_KEYS + [STEPS]
-    _Transitions(buffer, stored, cfg.algo, env.reward_key)(rollout.clone())
+    Transitions(buffer, stored, cfg.algo, env.reward_key)(rollout.clone())
     got = buffer[:].reshape(2, steps - n)
     reward = rollout.get(("next", "agents", "reward"))
     done = rollout.get(("next", "done")).squeeze(-1)
@@ -212,7 +214,7 @@ def test_warm_start_and_cloning_term_run(tmp_path, expert, margin):
     )
     metrics = train(cfg, tmp_path)
     assert math.isfinite(metrics["warm_start/mse"]) and math.isfinite(metrics["train/loss_bc"])
-    saved = torch.load(tmp_path / "checkpoints" / "actor.pt", weights_only=False)
+    saved = torch.load(tmp_path / "checkpoints" / "actor.pt", weights_only=True)
     assert saved["architecture"]["action_margin"] == margin  # load_actor rebuilds the same range
     nocom = dataclasses.replace(
         cfg, method=dataclasses.replace(cfg.method, global_comm=False, observe_priorities=False)
@@ -240,5 +242,6 @@ def test_sweep_through_a_launcher(tmp_path, launcher):
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (Path(CONF_DIR) / "algo").glob("*.yaml")))
 def test_every_algo_config_composes(name):
-    cfg = compose_train([f"algo={name}"])
-    assert cfg.algo.batch_size == 16  # the tiny overrides still apply on top
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = to_typed(compose("train", overrides=[f"algo={name}", "algo.num_envs=8"]), TrainConfig)
+    assert cfg.algo.name == name and cfg.algo.num_envs == 8  # its name, and overrides on top

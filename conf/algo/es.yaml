@@ -1,6 +1,6 @@
 # The recipe of the published outputs/reference/ actors [ours]: behaviour cloning of
-# eager_handset (mtorch/warm_start.py), no MADDPG, then evolution strategies on the evaluation
-# objective (mtorch/es.py). MADDPG from the same clone lowers SR (README, "Ours against
+# eager_handset (mtorch/algos/bc.py), no MADDPG, then evolution strategies on the evaluation
+# objective (mtorch/algos/es.py). MADDPG from the same clone lowers SR (README, "Ours against
 # Nearest-one at the training cell"); `algo=es algo.total_frames=...` puts it back between the two.
 defaults: [maddpg, _self_]
 warm_start: eager_handset
@@ -13,3 +13,4 @@ buffer_size: 1024  # no MADDPG phase: the warm start's transitions need no room
 # 1.65e6), so that a run ends within the study's 3e7 frames.
 es_frames: 27000000
 es_iterations: 100
+name: es

@@ -6,3 +6,4 @@ bc_weight: 5.0
 bc_anneal_frames: 0
 actor_lr: 1.0e-4
 critic_warmup_frames: 500000
+name: maddpg_bc

@@ -2,3 +2,4 @@
 # carrying, and listens only at its object (mtorch/modules/scripted.py, docs/design.md).
 defaults: [handset, _self_]
 policy: eager_handset
+name: eager_handset

@@ -1,3 +1,4 @@
 # Local, and no priorities in the observation.
 defaults: [local, _self_]
 observe_priorities: false
+name: nocom

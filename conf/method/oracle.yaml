@@ -4,3 +4,4 @@ defaults:
   - method_schema
   - _self_
 policy: oracle
+name: oracle

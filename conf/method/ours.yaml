@@ -3,3 +3,4 @@ defaults:
   - method_schema
   - _self_
 policy: learned
+name: ours

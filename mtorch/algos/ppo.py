@@ -28,20 +28,6 @@ from mtorch.modules.policy import LOG_PROB, VALUE, make_stochastic_actor, make_v
 LOSSES = {"mappo": MAPPOLoss, "ippo": IPPOLoss}
 
 
-def make_actor(env: TransportEnv, algo: PPOConfig):
-    """The actor PPO trains, and its architecture as a checkpoint records it."""
-    architecture = {
-        "kind": "stochastic",
-        "depth": algo.depth,
-        "num_cells": algo.num_cells,
-        "gates": algo.gates,
-        "activation": algo.activation,
-    }
-    return make_stochastic_actor(env, **{k: v for k, v in architecture.items() if k != "kind"}), (
-        architecture
-    )
-
-
 class PPO:
     """One PPO run's learner and collector; ``step()`` is one iteration (collect, then update).
 
@@ -49,8 +35,18 @@ class PPO:
     and the global torch RNG, so that a resumed run continues exactly.
     """
 
-    def __init__(self, algo: PPOConfig, env: TransportEnv, actor, device: str) -> None:
-        self.algo, self.env, self.actor = algo, env, actor
+    def __init__(self, algo: PPOConfig, env: TransportEnv, device: str) -> None:
+        self.algo, self.env = algo, env
+        self.architecture = {  # what load_actor rebuilds the actor from
+            "kind": "stochastic",
+            "depth": algo.depth,
+            "num_cells": algo.num_cells,
+            "gates": algo.gates,
+            "activation": algo.activation,
+        }
+        self.actor = make_stochastic_actor(
+            env, algo.depth, algo.num_cells, algo.gates, algo.activation
+        ).to(device)
         self.value = make_value(
             env,
             algo.depth,
@@ -60,7 +56,7 @@ class PPO:
             activation=algo.activation,
         ).to(device)
         self.loss = LOSSES[algo.name](
-            actor_network=actor,
+            actor_network=self.actor,
             critic_network=self.value,
             clip_epsilon=algo.clip_epsilon,
             clip_value=algo.clip_value,

@@ -178,7 +178,7 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     from mtorch.envs import TransportEnv
 
     path = require_checkpoint(path)
-    saved = torch.load(path, map_location=device, weights_only=False)
+    saved = torch.load(path, map_location=device, weights_only=True)
     check_signature(saved["signature"], env_cfg, path)
     env = TransportEnv(env_cfg, num_envs=1, device=device)
     architecture = dict(saved.get("architecture", {}))
