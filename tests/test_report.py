@@ -424,6 +424,8 @@ def test_phases_from_a_run_tree(tmp_path):
         figures.training_curves(curves, tmp_path, phases=read_phases(tmp_path / "a")),
         ["training_curves"],
     )
+    # read_curves hands the phases to write_report, which writes them
+    assert pd.DataFrame(curves.attrs["phases"]).equals(read_phases(tmp_path / "a"))
 
 
 def test_published_phases_read_the_configs():
@@ -459,15 +461,19 @@ def test_printed_results_blank_seed_and_one_decimal(results, tmp_path):
 
 
 def test_claims_follow_the_numbers(agg):
-    items = "\n".join(report.claims(agg)).split("\n2. ")
+    # words joined again across the 100-column wrap
+    items = " ".join("\n".join(report.claims(agg)).replace("\n   ", " ").split(" ")).split("\n2. ")
     assert items[0].startswith("1. ") and all(
         len(line) <= 100 for line in "\n".join(report.claims(agg)).splitlines()
     )
     # (6, 10, 0.5): ours' t_a (61.0) is above nearest_one's (49.0): claim 5 holds
     fifth = items[1].split("\n5. ")[1]
     assert "**Confirmed**" in fifth and "61.0" in fifth and "49.0" in fifth
-    # One is not in these results: it is the longest in none of the 4 cells
-    assert "longest in 0 of 4 cells" in items[1] and "**Refuted**" in items[1]
+    # neither One nor Local's training returns are in these results: not measured
+    assert "Not measured here" in items[1].split("\n3. ")[0]
+    assert "Not measured here" in items[1].split("\n4. ")[1].split("\n5. ")[0]
+    # claim 3: ours is fully successful and fastest among those in none of the 4 cells
+    assert "**Not reproduced**" in items[1].split("\n3. ")[1] and "in 1 of 4 cells" in items[1]
 
 
 # --------------------------------------------------------------------------------------------

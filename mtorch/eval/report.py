@@ -19,7 +19,7 @@ import pandas as pd
 
 from mtorch.eval import figures, stats
 from mtorch.eval.tables import write_results
-from mtorch.eval.training import final_returns
+from mtorch.eval.training import PHASE_COLUMNS, final_returns
 from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
@@ -401,12 +401,16 @@ def write_report(
     ``training_returns.csv|md``, when ``curves`` (tidy, from
     :func:`~mtorch.eval.training.read_curves`) is given; trajectories and priorities when
     ``episode`` (from :func:`~mtorch.eval.figures.record_episode`) is given. ``phases`` (from
-    :func:`~mtorch.eval.training.read_phases`) shades the training phases on the curves and is
-    written as ``training_phases.csv``. Pages: ``summary.md`` (the compact summary and the
-    study's claims, :func:`summary_markdown`, which the README embeds) and ``report.md`` (every
-    table and figure, :func:`results_page`, which is docs/results.md for the published results).
+    :func:`~mtorch.eval.training.read_phases`; by default ``curves.attrs["phases"]``) shades
+    the training phases on the curves and is written as ``training_phases.csv``. Pages:
+    ``summary.md`` (the compact summary and the study's claims, :func:`summary_markdown`, which
+    the README embeds) and ``report.md`` (every table and figure, :func:`results_page`, which is
+    docs/results.md for the published results).
     """
     out_dir = Path(out_dir)
+    if phases is None and curves is not None and curves.attrs.get("phases"):
+        # read_curves puts the runs' phases there
+        phases = pd.DataFrame(curves.attrs["phases"], columns=PHASE_COLUMNS)
     paths = list(write_results(results, out_dir).values())
     agg = aggregate(results)
     paths.append(
@@ -562,94 +566,126 @@ def _wrap(number: int, text: str) -> list[str]:
     )
 
 
+def _unmeasured(number: int, claim: str) -> list[str]:
+    return _wrap(number, f"{claim} Not measured here: the methods it compares are not evaluated.")
+
+
 def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
-    """One numbered Markdown item (wrapped at 100 columns) per claim of the study (SPEC §4),
-    each with the numbers it rests on and a verdict by a stated rule, computed from ``agg``
-    (and ``returns`` for the training claim). Only the study's methods count."""
+    """One numbered Markdown item (wrapped at 100 columns) per claim of the study (listed in
+    docs/method.md), each with the numbers it rests on and a verdict by a stated rule, computed
+    from ``agg`` (and ``returns`` for the training claim). Only the study's methods count; a
+    claim whose methods were not evaluated is "not measured".
+
+    Rules: 1 holds when Nearest's and Local's SR is lower at M=10 than at M=4 (both N) and at
+    P=1 than at P=0, and One, Nearest-one and Ours solve every trial of every cell ("partly"
+    when one half holds); 2 counts the cells where One's TT is the longest; 3 counts the cells
+    where Ours has SR = 1 and the lowest TT among the study's methods with SR = 1 (confirmed
+    from 80% of the cells, partly from 50%); 4 compares the final R1 and R2 means; 5 compares
+    t_a at (6, 10, 0.5)."""
     cells = _cells_of(agg[agg["method"].isin(STUDY_METHODS)])
     key = ["N", "M", "P"]
     n_cells = len(cells.drop_duplicates(key))
+    present = set(cells["method"])
     out: list[str] = []
 
     # 1. Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1
-    falls, losing = [], True
-    for method in ("nearest", "local"):
-        mine = cells[cells["method"] == method]
-        parts = []
-        for label, sel, axis in (
-            ("N=3, M 4→10", (mine.grid == "A") & (mine.N == 3), "M"),
-            ("N=6, M 4→10", (mine.grid == "A") & (mine.N == 6), "M"),
-        ):
-            line = mine[sel].sort_values(axis)
+    if not {"nearest", "local", "one", "nearest_one", "ours"} <= present:
+        out += _unmeasured(
+            1, "*Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.*"
+        )
+    else:
+        falls, losing = [], True
+        for method in ("nearest", "local"):
+            mine = cells[cells["method"] == method]
+            parts = []
+            for label, sel, axis in (
+                ("N=3, M 4→10", (mine.grid == "A") & (mine.N == 3), "M"),
+                ("N=6, M 4→10", (mine.grid == "A") & (mine.N == 6), "M"),
+            ):
+                line = mine[sel].sort_values(axis)
+                if len(line) > 1:
+                    parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} ({label})")
+                    losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
+            line = agg[(agg.grid == "B") & (agg.method == method)].sort_values("P")
             if len(line) > 1:
-                parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} ({label})")
+                parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} (P 0→1)")
                 losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
-        line = agg[(agg.grid == "B") & (agg.method == method)].sort_values("P")
-        if len(line) > 1:
-            parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} (P 0→1)")
-            losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
-        if parts:
-            falls.append(f"{method} SR {', '.join(parts)}")
-    keep = []
-    for method in ("one", "nearest_one", "ours"):
-        sr = cells[cells["method"] == method]["SR"]
-        if len(sr):
-            full = int(np.isclose(sr, 1.0).sum())
-            keep.append(f"{method} solves every trial in {full} of {len(sr)} cells")
-            if full < len(sr):
-                keep[-1] += f" (lowest {sr.min():.3f})"
-    kept = all(np.isclose(cells[cells.method.isin(["one", "nearest_one", "ours"])].SR, 1.0))
-    verdict = (
-        "Confirmed" if losing and kept else ("Partly confirmed" if losing or kept else "Refuted")
-    )
-    out += _wrap(
-        1,
-        f"*Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.* "
-        f"**{verdict}**: {'; '.join(falls)}; {'; '.join(keep)}.",
-    )
+            if parts:
+                falls.append(f"{method} SR {', '.join(parts)}")
+        keep = []
+        for method in ("one", "nearest_one", "ours"):
+            sr = cells[cells["method"] == method]["SR"]
+            if len(sr):
+                full = int(np.isclose(sr, 1.0).sum())
+                keep.append(f"{method} solves every trial in {full} of {len(sr)} cells")
+                if full < len(sr):
+                    keep[-1] += f" (lowest {sr.min():.3f})"
+        kept = all(np.isclose(cells[cells.method.isin(["one", "nearest_one", "ours"])].SR, 1.0))
+        verdict = (
+            "Confirmed"
+            if losing and kept
+            else ("Partly confirmed" if losing or kept else "Refuted")
+        )
+        out += _wrap(
+            1,
+            f"*Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.* "
+            f"**{verdict}**: {'; '.join(falls)}; {'; '.join(keep)}.",
+        )
 
     # 2. One has the longest TT
-    longest = cells.loc[cells.groupby(key)["TT"].idxmax().dropna()]
-    one_longest = int((longest["method"] == "one").sum())
-    verdict = (
-        "Confirmed"
-        if one_longest == n_cells
-        else ("Partly confirmed" if one_longest else "Refuted")
-    )
-    out += _wrap(
-        2,
-        f"*One has the longest TT.* **{verdict}**: longest in {one_longest} of {n_cells} cells.",
-    )
+    if not {"one", "nearest_one"} <= present:
+        out += _unmeasured(2, "*One has the longest TT.*")
+    else:
+        timed = cells.dropna(subset=["TT"])  # a cell where nobody succeeded has no longest TT
+        longest = timed.loc[timed.groupby(key)["TT"].idxmax()]
+        one_longest = int((longest["method"] == "one").sum())
+        verdict = (
+            "Confirmed"
+            if one_longest == n_cells
+            else ("Partly confirmed" if one_longest else "Refuted")
+        )
+        out += _wrap(
+            2,
+            f"*One has the longest TT.* **{verdict}**: longest in {one_longest} of {n_cells} cells.",
+        )
 
     # 3. Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell
-    best = best_cells(cells.assign(grid="all"))
-    wins = int(
-        (
-            best[(best.method == "ours")]["TT_best"]
-            & np.isclose(best[best.method == "ours"].SR, 1.0)
-        ).sum()
-    )
-    wide = cells.pivot_table(index=key, columns="method", values="TT")
-    faster = (
-        int((wide["ours"] < wide["nearest_one"]).sum())
-        if {"ours", "nearest_one"} <= set(wide)
-        else 0
-    )
-    rate = wins / n_cells if n_cells else 0.0
-    verdict = (
-        "Confirmed" if rate >= 0.8 else ("Partly confirmed" if rate >= 0.5 else "Not reproduced")
-    )
-    text = (
-        f"*Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.* "
-        f"**{verdict}**: Ours is the fastest fully successful study method in {wins} of "
-        f"{n_cells} cells, and faster than Nearest-one in {faster} of {n_cells}"
-    )
-    if "eager_handset" in set(agg["method"]):
-        mine = _cells_of(agg)
-        wide_all = mine.pivot_table(index=key, columns="method", values="TT")
-        expert = int((wide_all["ours"] < wide_all["eager_handset"]).sum())
-        text += f" (faster than its cloning expert eager_handset in {expert})"
-    out += _wrap(3, text + ".")
+    if not {"ours", "nearest_one"} <= present:
+        out += _unmeasured(
+            3,
+            "*Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.*",
+        )
+    else:
+        best = best_cells(cells.assign(grid="all"))
+        wins = int(
+            (
+                best[(best.method == "ours")]["TT_best"]
+                & np.isclose(best[best.method == "ours"].SR, 1.0)
+            ).sum()
+        )
+        wide = cells.pivot_table(index=key, columns="method", values="TT")
+        faster = (
+            int((wide["ours"] < wide["nearest_one"]).sum())
+            if {"ours", "nearest_one"} <= set(wide)
+            else 0
+        )
+        rate = wins / n_cells if n_cells else 0.0
+        verdict = (
+            "Confirmed"
+            if rate >= 0.8
+            else ("Partly confirmed" if rate >= 0.5 else "Not reproduced")
+        )
+        text = (
+            f"*Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.* "
+            f"**{verdict}**: Ours is the fastest fully successful study method in {wins} of "
+            f"{n_cells} cells, and faster than Nearest-one in {faster} of {n_cells}"
+        )
+        if {"ours", "eager_handset"} <= set(agg["method"]):
+            mine = _cells_of(agg)
+            wide_all = mine.pivot_table(index=key, columns="method", values="TT")
+            expert = int((wide_all["ours"] < wide_all["eager_handset"]).sum())
+            text += f" (faster than its cloning expert eager_handset in {expert})"
+        out += _wrap(3, text + ".")
 
     # 4. Training: R1 and R2 of Ours > Local > No-com, No-dynamics lowest
     order = ["ours", "local", "nocom", "nodynamics"]
@@ -671,23 +707,33 @@ def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
             text += f"; within one seed std of each other: {', '.join(close)}"
         out += _wrap(4, text + "; chattering was not measured.")
     else:
-        out += _wrap(
-            4, "*Training returns: Ours > Local > No-com > No-dynamics.* Not measured here."
+        out += _unmeasured(
+            4,
+            "*In training Ours gets higher R1 and R2 than Local > No-com; No-dynamics is lowest.*",
         )
 
     # 5. Ours carries objects in parallel more than Nearest-one (higher t_a)
-    n, m, p = T_A_CELL
-    at = cells[(cells.N == n) & (cells.M == m) & np.isclose(cells.P, p)].set_index("method")
-    if {"ours", "nearest_one"} <= set(at.index):
-        ours, rule = at.loc["ours"], at.loc["nearest_one"]
-        verdict = "Confirmed" if ours.t_a > rule.t_a else "Refuted"
-        ci = f" ± {ours.t_a_ci:.1f}" if np.isfinite(ours.t_a_ci) else ""
-        out += _wrap(
-            5,
-            f"*Ours carries objects in parallel more than Nearest-one (higher t_a).* "
-            f"**{verdict}**: t_a at (N, M, P) = ({n}, {m}, {p:g}) is {ours.t_a:.1f}{ci} s for "
-            f"Ours against {rule.t_a:.1f} s for Nearest-one (the study: 60 s against 49 s).",
+    if not {"ours", "nearest_one"} <= present:
+        out += _unmeasured(
+            5, "*Ours carries objects in parallel more than Nearest-one (higher t_a).*"
         )
+    else:
+        n, m, p = T_A_CELL
+        at = cells[(cells.N == n) & (cells.M == m) & np.isclose(cells.P, p)].set_index("method")
+        if {"ours", "nearest_one"} <= set(at.index):
+            ours, rule = at.loc["ours"], at.loc["nearest_one"]
+            verdict = "Confirmed" if ours.t_a > rule.t_a else "Refuted"
+            ci = f" ± {ours.t_a_ci:.1f}" if np.isfinite(ours.t_a_ci) else ""
+            out += _wrap(
+                5,
+                f"*Ours carries objects in parallel more than Nearest-one (higher t_a).* "
+                f"**{verdict}**: t_a at (N, M, P) = ({n}, {m}, {p:g}) is {ours.t_a:.1f}{ci} s for "
+                f"Ours against {rule.t_a:.1f} s for Nearest-one (the study: 60 s against 49 s).",
+            )
+        else:
+            out += _unmeasured(
+                5, "*Ours carries objects in parallel more than Nearest-one (higher t_a).*"
+            )
     return out
 
 
@@ -791,7 +837,7 @@ def reference_episode(reference: Path, method: str = "ours", train_seed: int = 0
     path = checkpoint_path(checkpoints, method, train_seed)
     if not path.is_file():
         return None
-    config = MethodConfig(**torch.load(path, weights_only=False)["config"]["method"])
+    config = MethodConfig(**torch.load(path, weights_only=True)["config"]["method"])
     env_cfg = config.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
     policy = make_policy(
         method, config, env_cfg, checkpoint_dir=str(checkpoints), train_seed=train_seed

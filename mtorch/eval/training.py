@@ -37,9 +37,11 @@ def _read(path: Path) -> pd.DataFrame:
     return pd.read_csv(path, header=None, names=["frames", "value"])
 
 
-def read_curves(root: str | Path) -> pd.DataFrame:
+def read_curves(root: str | Path, phases: bool = True) -> pd.DataFrame:
     """Every logged curve of every run under ``root``, tidy: method, seed, metric, frames, value
-    (frames as logged: the warm start's are not counted)."""
+    (frames as logged: the warm start's are not counted). With ``phases``, the runs' training
+    phases (:func:`read_phases`) ride along as records in ``curves.attrs["phases"]``, where
+    :func:`~mtorch.eval.report.write_report` finds them."""
     frames = []
     for method, seed, run in runs(root):
         scalars = run / "train" / "scalars"
@@ -52,7 +54,11 @@ def read_curves(root: str | Path) -> pd.DataFrame:
             frames.append(curve)
     if not frames:
         raise FileNotFoundError(f"no training runs with logged curves under {root}")
-    return pd.concat(frames, ignore_index=True)[["method", "seed", "metric", "frames", "value"]]
+    curves = pd.concat(frames, ignore_index=True)[["method", "seed", "metric", "frames", "value"]]
+    if phases:
+        # as records: pandas compares attrs when it concatenates, which a frame cannot take
+        curves.attrs["phases"] = read_phases(root, curves).to_dict("records")
+    return curves
 
 
 def run_phases(config: dict, curves: pd.DataFrame, rl_frames: float | None = None) -> list[dict]:
@@ -87,7 +93,7 @@ def run_phases(config: dict, curves: pd.DataFrame, rl_frames: float | None = Non
 def read_phases(root: str | Path, curves: pd.DataFrame | None = None) -> pd.DataFrame:
     """:func:`run_phases` of every run under ``root`` (each run's ``.hydra/config.yaml`` and its
     logged :data:`RL_MARKER`), tidy: method, seed, phase, start, end (frames)."""
-    curves = read_curves(root) if curves is None else curves
+    curves = read_curves(root, phases=False) if curves is None else curves
     rows = []
     for method, seed, run in runs(root):
         config_path = run / ".hydra" / "config.yaml"
@@ -103,11 +109,12 @@ def read_phases(root: str | Path, curves: pd.DataFrame | None = None) -> pd.Data
 
 def published_phases(config_dir: str | Path, curves: pd.DataFrame) -> pd.DataFrame:
     """:func:`run_phases` of a published reproduction, from its resolved training configs
-    ``<config_dir>/<method>/seed<k>.yaml`` and its ``training_curves.csv`` (``curves``). The
-    RL phase's length comes from the config (the published curves keep no RL marker)."""
+    ``<config_dir>/<method>/[...]/seed<k>.yaml`` and its ``training_curves.csv`` (``curves``).
+    The RL phase's length comes from the config (the published curves keep no RL marker)."""
     rows = []
-    for path in sorted(Path(config_dir).glob("*/seed*.yaml")):
-        method, seed = path.parent.name, int(path.stem.removeprefix("seed"))
+    for path in sorted(Path(config_dir).rglob("seed*.yaml")):
+        method = path.relative_to(config_dir).parts[0]
+        seed = int(path.stem.removeprefix("seed"))
         mine = curves[(curves["method"] == method) & (curves["seed"] == seed)]
         for phase in run_phases(yaml.safe_load(path.read_text()), mine):
             rows.append({"method": method, "seed": seed, **phase})
