@@ -1,5 +1,6 @@
-"""The study's figures (SPEC §4): training curves, SR/TT over the grids, and one episode's robot
-trajectories (with the moments of priority communication) and priorities.
+"""The study's figures (docs/method.md): training curves with their phases, SR/TT over the
+grids, and one episode's robot trajectories (with the moments of priority communication) and
+priorities.
 
 Figures are drawn on :class:`matplotlib.figure.Figure` objects, which render with Agg and touch
 no global pyplot state, and each is saved as PNG and PDF atomically. Every drawing function returns

@@ -1,9 +1,13 @@
-"""The study's result tables (SPEC §4) from a tidy results frame, as CSV, Markdown and LaTeX.
+"""The study's result tables (docs/method.md) from a tidy results frame, as CSV, Markdown and
+LaTeX, and the pages made of them: the README's summary and docs/results.md.
 
 The tidy frame of :func:`mtorch.eval.evaluate.evaluate` has one row per cell x method x training
 seed. :func:`aggregate` reduces it to mean ± 95% confidence interval over training seeds,
-:func:`study_tables` lays that out as the study's tables (grid A by (N, M), grid B by P, and t_a),
-and :func:`write_report` writes every table and every figure its inputs allow.
+:func:`study_tables` lays that out as the study's tables (methods as rows; grid A's cells by N
+and M, grid B's by P; and t_a), and :func:`write_report` writes every table and every figure its
+inputs allow. :func:`summary_markdown`, :func:`claims` and :func:`results_page` make the pages,
+and ``python -m mtorch.eval.report outputs/reference`` (:func:`regenerate`) rewrites a published
+folder's report, docs/results.md and the README's results block from the published files.
 """
 
 from __future__ import annotations
@@ -486,7 +490,7 @@ def _has_returns(curves: pd.DataFrame | None) -> bool:
 STUDY_METHODS = ("ours", "local", "nocom", "nodynamics", "nearest", "one", "nearest_one")
 """The study's methods; handset and eager_handset are ours and stay out of its claims."""
 SUMMARY_LEAVES_OUT = ("handset",)
-"""Methods the README's summary leaves to docs/results.md (SPEC §5's hand-set action, which
+"""Methods the README's summary leaves to docs/results.md (the hand-set action `handset`, which
 eager_handset supersedes), to keep it short."""
 README_BEGIN = "<!-- results:begin -->"
 README_END = "<!-- results:end -->"

@@ -11,8 +11,7 @@ template: |-
   held-out trials as it goes and keeps the best actor. It writes into its run folder under
   outputs/train/ (printed at the start): the metrics under train/scalars/, checkpoints/last.pt
   (exact resume), checkpoints/actor.pt (final actor) and checkpoints/best.pt (best held-out
-  actor).
-  Overrides are key=value; the fields are documented in mtorch/config.py (TrainConfig).
+  actor). Overrides are key=value; the fields are documented in mtorch/config.py (TrainConfig).
 
   == Examples ==
     mtorch-train method=local seed=2                       # one ablation, one seed
