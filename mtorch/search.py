@@ -2,9 +2,9 @@
 ``+search=<algo>``; conf/search/, conf/hydra/sweeper/search.yaml).
 
 It is the held-out mean completion time with failures counted, the objective that the ES phase
-minimises (mtorch/algos/es.py): over the run's final evaluation at the training cell (``eval_trials``
-held-out trials of ``eval_horizon`` steps), a solved trial costs its completion time and a
-failed one ``FAILURE_TIME``. From the SR and TT (mean over the solved trials) that
+minimises (mtorch/algos/es.py): over the run's final evaluation at the training cell
+(``eval_trials`` held-out trials of ``eval_horizon`` steps), a solved trial costs its completion
+time and a failed one ``FAILURE_TIME``. From the SR and TT (mean over the solved trials) that
 ``train()`` returns this is
 
     cost = SR · TT + (1 − SR) · FAILURE_TIME        (s; lower is better)
