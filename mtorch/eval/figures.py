@@ -29,11 +29,13 @@ DPI = 150
 
 
 def save(fig: Figure, out_dir: Path, name: str) -> list[Path]:
-    """Write ``fig`` as ``<out_dir>/<name>.png`` and ``.pdf``, each atomically."""
+    """Write ``fig`` as ``<out_dir>/<name>.png`` and ``.pdf``, each atomically. The PDF carries
+    no creation date, so that the same figure gives the same bytes."""
+    metadata = {"pdf": {"CreationDate": None}}
     return [
         atomic_write(
             Path(out_dir) / f"{name}.{ext}",
-            lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=DPI),
+            lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=DPI, metadata=metadata.get(ext)),
         )
         for ext in FORMATS
     ]

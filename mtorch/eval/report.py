@@ -475,8 +475,18 @@ def write_report(
 
 
 def _aggregate_markdown(agg: pd.DataFrame) -> str:
+    """:func:`aggregate`'s frame as Markdown: SR (and its CI) with 3 decimals, times with 1, a
+    blank where there is no value (no interval for a scripted method)."""
     note = "Mean and 95% CI half-width (`_ci`, Student t) over training seeds; TT, t_a in s.\n\n"
-    return note + agg.to_markdown(index=False, floatfmt=".3g") + "\n"
+    text = agg.copy()
+    for metric in METRICS:
+        digits = 3 if metric == "SR" else DECIMALS[metric]
+        for column in (metric, f"{metric}_ci"):
+            text[column] = ["" if pd.isna(v) else f"{v:.{digits}f}" for v in agg[column]]
+    text["P"] = [f"{p:g}" for p in agg["P"]]
+    text = text.astype(str)
+    align = ["left" if c in ("grid", "method") else "right" for c in text.columns]
+    return note + text.to_markdown(index=False, disable_numparse=True, colalign=align) + "\n"
 
 
 def _has_returns(curves: pd.DataFrame | None) -> bool:
