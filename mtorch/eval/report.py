@@ -566,7 +566,7 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
                 markdown(tables[name], ci=False, bold=False, caption=False),
             ]
     lines += ["**The study's claims against these results**", ""]
-    lines += claims(agg, returns)
+    lines += claims(agg, returns, short=True)
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -580,15 +580,32 @@ def _wrap(number: int, text: str) -> list[str]:
     )
 
 
-def _unmeasured(number: int, claim: str) -> list[str]:
-    return _wrap(number, f"{claim} Not measured here: the methods it compares are not evaluated.")
+CLAIMS = {
+    1: "Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.",
+    2: "One has the longest TT.",
+    3: "Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.",
+    4: "In training Ours gets higher R1 and R2 than Local > No-com; No-dynamics is lowest.",
+    5: "Ours carries objects in parallel more than Nearest-one (higher t_a).",
+}
+"""The study's claims (docs/method.md), as :func:`claims` words them."""
+SHORT_CLAIMS = {
+    1: "Nearest and Local lose SR with M and P; One, Nearest-one, Ours keep SR = 1",
+    2: "One is the slowest",
+    3: "Ours has SR = 1 and the lowest TT of such methods nearly everywhere",
+    4: "Training returns: Ours > Local > No-com > No-dynamics",
+    5: "Ours moves objects in parallel more than Nearest-one",
+}
+"""The same claims in the few words of the README's one-line verdicts."""
 
 
-def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
-    """One numbered Markdown item (wrapped at 100 columns) per claim of the study (listed in
-    docs/method.md), each with the numbers it rests on and a verdict by a stated rule, computed
-    from ``agg`` (and ``returns`` for the training claim). Only the study's methods count; a
-    claim whose methods were not evaluated is "not measured".
+def claims(
+    agg: pd.DataFrame, returns: pd.DataFrame | None = None, short: bool = False
+) -> list[str]:
+    """One numbered Markdown item per claim of the study (:data:`CLAIMS`), with a verdict by a
+    stated rule and the numbers it rests on, computed from ``agg`` (and ``returns`` for the
+    training claim); wrapped at 100 columns, or with ``short`` one line each with the key
+    numbers only. Only the study's methods count; a claim whose methods were not evaluated is
+    "not measured".
 
     Rules: 1 holds when Nearest's and Local's SR is lower at M=10 than at M=4 (both N) and at
     P=1 than at P=0, and One, Nearest-one and Ours solve every trial of every cell ("partly"
@@ -600,14 +617,10 @@ def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
     key = ["N", "M", "P"]
     n_cells = len(cells.drop_duplicates(key))
     present = set(cells["method"])
-    out: list[str] = []
+    found: dict[int, tuple[str, str, str]] = {}  # claim -> (verdict, details, key numbers)
 
     # 1. Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1
-    if not {"nearest", "local", "one", "nearest_one", "ours"} <= present:
-        out += _unmeasured(
-            1, "*Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.*"
-        )
-    else:
+    if {"nearest", "local", "one", "nearest_one", "ours"} <= present:
         falls, losing = [], True
         for method in ("nearest", "local"):
             mine = cells[cells["method"] == method]
@@ -626,80 +639,62 @@ def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
                 losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
             if parts:
                 falls.append(f"{method} SR {', '.join(parts)}")
-        keep = []
+        keep, full_cells = [], {}
         for method in ("one", "nearest_one", "ours"):
             sr = cells[cells["method"] == method]["SR"]
-            if len(sr):
-                full = int(np.isclose(sr, 1.0).sum())
-                keep.append(f"{method} solves every trial in {full} of {len(sr)} cells")
-                if full < len(sr):
-                    keep[-1] += f" (lowest {sr.min():.3f})"
+            full_cells[method] = int(np.isclose(sr, 1.0).sum())
+            keep.append(f"{method} solves every trial in {full_cells[method]} of {len(sr)} cells")
+            if full_cells[method] < len(sr):
+                keep[-1] += f" (lowest {sr.min():.3f})"
         kept = all(np.isclose(cells[cells.method.isin(["one", "nearest_one", "ours"])].SR, 1.0))
         verdict = (
-            "Confirmed"
-            if losing and kept
-            else ("Partly confirmed" if losing or kept else "Refuted")
+            "Confirmed" if losing and kept else "Partly confirmed" if losing or kept else "Refuted"
         )
-        out += _wrap(
-            1,
-            f"*Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1.* "
-            f"**{verdict}**: {'; '.join(falls)}; {'; '.join(keep)}.",
+        found[1] = (
+            verdict,
+            f"{'; '.join(falls)}; {'; '.join(keep)}",
+            f"Ours solves every trial in {full_cells['ours']} of {n_cells} cells",
         )
 
     # 2. One has the longest TT
-    if not {"one", "nearest_one"} <= present:
-        out += _unmeasured(2, "*One has the longest TT.*")
-    else:
+    if {"one", "nearest_one"} <= present:
         timed = cells.dropna(subset=["TT"])  # a cell where nobody succeeded has no longest TT
         longest = timed.loc[timed.groupby(key)["TT"].idxmax()]
         one_longest = int((longest["method"] == "one").sum())
         verdict = (
             "Confirmed"
             if one_longest == n_cells
-            else ("Partly confirmed" if one_longest else "Refuted")
+            else "Partly confirmed"
+            if one_longest
+            else "Refuted"
         )
-        out += _wrap(
-            2,
-            f"*One has the longest TT.* **{verdict}**: longest in {one_longest} of {n_cells} cells.",
-        )
+        counted = f"longest in {one_longest} of {n_cells} cells"
+        found[2] = (verdict, counted, counted)
 
     # 3. Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell
-    if not {"ours", "nearest_one"} <= present:
-        out += _unmeasured(
-            3,
-            "*Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.*",
-        )
-    else:
+    if {"ours", "nearest_one"} <= present:
         best = best_cells(cells.assign(grid="all"))
-        wins = int(
-            (
-                best[(best.method == "ours")]["TT_best"]
-                & np.isclose(best[best.method == "ours"].SR, 1.0)
-            ).sum()
-        )
+        ours = best[best.method == "ours"]
+        wins = int((ours["TT_best"] & np.isclose(ours.SR, 1.0)).sum())
         wide = cells.pivot_table(index=key, columns="method", values="TT")
-        faster = (
-            int((wide["ours"] < wide["nearest_one"]).sum())
-            if {"ours", "nearest_one"} <= set(wide)
-            else 0
-        )
+        faster = int((wide["ours"] < wide["nearest_one"]).sum())
         rate = wins / n_cells if n_cells else 0.0
         verdict = (
-            "Confirmed"
-            if rate >= 0.8
-            else ("Partly confirmed" if rate >= 0.5 else "Not reproduced")
+            "Confirmed" if rate >= 0.8 else "Partly confirmed" if rate >= 0.5 else "Not reproduced"
         )
-        text = (
-            f"*Ours has SR = 1 and the lowest TT among the methods with SR = 1 in nearly every cell.* "
-            f"**{verdict}**: Ours is the fastest fully successful study method in {wins} of "
-            f"{n_cells} cells, and faster than Nearest-one in {faster} of {n_cells}"
+        details = (
+            f"Ours is the fastest fully successful study method in {wins} of {n_cells} cells, and "
+            f"faster than Nearest-one in {faster} of {n_cells}"
         )
-        if {"ours", "eager_handset"} <= set(agg["method"]):
-            mine = _cells_of(agg)
-            wide_all = mine.pivot_table(index=key, columns="method", values="TT")
+        if "eager_handset" in set(agg["method"]):
+            wide_all = _cells_of(agg).pivot_table(index=key, columns="method", values="TT")
             expert = int((wide_all["ours"] < wide_all["eager_handset"]).sum())
-            text += f" (faster than its cloning expert eager_handset in {expert})"
-        out += _wrap(3, text + ".")
+            details += f" (faster than its cloning expert eager_handset in {expert})"
+        found[3] = (
+            verdict,
+            details,
+            f"in {wins} of {n_cells} cells; faster than Nearest-one in {faster}",
+        )
 
     # 4. Training: R1 and R2 of Ours > Local > No-com, No-dynamics lowest
     order = ["ours", "local", "nocom", "nodynamics"]
@@ -712,42 +707,43 @@ def claims(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> list[str]:
             for a, b in itertools.pairwise(order)
             if r.R1_mean[a] - r.R1_mean[b] < max(r.R1_std[a], r.R1_std[b])
         ]
-        verdict = "Order confirmed" if ordered else "Order not reproduced"
-        text = (
-            f"*In training Ours gets higher R1 and R2 than Local > No-com; No-dynamics is lowest.* "
-            f"**{verdict}** (R1 {r1}; R2 in the {'same' if ordered else 'other'} order)"
-        )
+        details = f"R1 {r1}; R2 in the {'same' if ordered else 'other'} order"
         if close:
-            text += f"; within one seed std of each other: {', '.join(close)}"
-        out += _wrap(4, text + "; chattering was not measured.")
-    else:
-        out += _unmeasured(
-            4,
-            "*In training Ours gets higher R1 and R2 than Local > No-com; No-dynamics is lowest.*",
+            details += f"; within one seed std of each other: {', '.join(close)}"
+        found[4] = (
+            "Order confirmed" if ordered else "Order not reproduced",
+            details + "; chattering was not measured",
+            "R1 "
+            + " > ".join(f"{r.R1_mean[m]:.2f}" for m in order)
+            + (f"; within a seed std: {', '.join(close)}" if close else ""),
         )
 
     # 5. Ours carries objects in parallel more than Nearest-one (higher t_a)
-    if not {"ours", "nearest_one"} <= present:
-        out += _unmeasured(
-            5, "*Ours carries objects in parallel more than Nearest-one (higher t_a).*"
+    n, m, p = T_A_CELL
+    at = cells[(cells.N == n) & (cells.M == m) & np.isclose(cells.P, p)].set_index("method")
+    if {"ours", "nearest_one"} <= set(at.index):
+        ours, rule = at.loc["ours"], at.loc["nearest_one"]
+        ci = f" ± {ours.t_a_ci:.1f}" if np.isfinite(ours.t_a_ci) else ""
+        found[5] = (
+            "Confirmed" if ours.t_a > rule.t_a else "Refuted",
+            (
+                f"t_a at (N, M, P) = ({n}, {m}, {p:g}) is {ours.t_a:.1f}{ci} s for Ours against "
+                f"{rule.t_a:.1f} s for Nearest-one (the study: 60 s against 49 s)"
+            ),
+            f"t_a {ours.t_a:.1f} against {rule.t_a:.1f} s; the study: 60 against 49 s",
         )
-    else:
-        n, m, p = T_A_CELL
-        at = cells[(cells.N == n) & (cells.M == m) & np.isclose(cells.P, p)].set_index("method")
-        if {"ours", "nearest_one"} <= set(at.index):
-            ours, rule = at.loc["ours"], at.loc["nearest_one"]
-            verdict = "Confirmed" if ours.t_a > rule.t_a else "Refuted"
-            ci = f" ± {ours.t_a_ci:.1f}" if np.isfinite(ours.t_a_ci) else ""
-            out += _wrap(
-                5,
-                f"*Ours carries objects in parallel more than Nearest-one (higher t_a).* "
-                f"**{verdict}**: t_a at (N, M, P) = ({n}, {m}, {p:g}) is {ours.t_a:.1f}{ci} s for "
-                f"Ours against {rule.t_a:.1f} s for Nearest-one (the study: 60 s against 49 s).",
-            )
+
+    out: list[str] = []
+    for number, claim in (SHORT_CLAIMS if short else CLAIMS).items():
+        if number not in found:
+            text = f"*{claim}.* Not measured here: the methods it compares are not evaluated."
+        elif short:
+            verdict, _, numbers = found[number]
+            text = f"*{claim}*: **{verdict}** ({numbers})."
         else:
-            out += _unmeasured(
-                5, "*Ours carries objects in parallel more than Nearest-one (higher t_a).*"
-            )
+            verdict, details, _ = found[number]
+            text = f"*{claim}* **{verdict}**: {details}."
+        out += _wrap(number, text.replace("..", "."))
     return out
 
 
