@@ -418,6 +418,13 @@ def test_phases_from_a_run_tree(tmp_path):
     assert (phases.loc["ES", "start"], phases.loc["ES", "end"]) == (2500, 500 + 5000)
     _run_tree(tmp_path / "b", warm_frames=0, rl_frames=2000, es=False)
     assert list(read_phases(tmp_path / "b").phase) == ["MADDPG"]
+    # train.py's layout: <algo>/<method>/seed<k>/config.yaml; two algorithms' runs stay apart
+    for algo in ("es", "maddpg"):
+        run = _run_tree(tmp_path / "c" / algo)
+        (run / ".hydra" / "config.yaml").rename(run / "config.yaml")
+    curves = read_curves(tmp_path / "c")
+    assert set(curves.method) == {"ours (es)", "ours (maddpg)"}
+    assert set(read_phases(tmp_path / "c").method) == {"ours (es)", "ours (maddpg)"}
     # the curves, shifted by the warm start, start at frame 0 with the phases shaded
     curves = read_curves(tmp_path / "a")
     _assert_figures(

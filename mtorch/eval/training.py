@@ -1,7 +1,7 @@
 """Training curves, training phases and final returns of a tree of training runs.
 
-A run is a folder ``<root>/<method>/.../seed<k>/`` holding the torchrl CSV logger's
-``train/scalars/<metric>.csv`` (frames, value) and Hydra's ``.hydra/config.yaml``. The logged
+A run is a folder ``<root>/.../<method>/seed<k>/`` holding the torchrl CSV logger's
+``train/scalars/<metric>.csv`` (frames, value) and its resolved ``config.yaml``. The logged
 frames count the frames of the MADDPG (or other RL) phase and then of the ES phase; the warm
 start's cloning frames come before them and are not counted, so :func:`read_phases` puts each
 phase on one axis of environment frames that starts at 0 with the warm start.
@@ -22,15 +22,33 @@ PHASE_COLUMNS = ["method", "seed", "phase", "start", "end"]
 
 def runs(root: str | Path) -> list[tuple[str, int, Path]]:
     """(method, seed, run folder) of every run under ``root`` that logged scalars, sorted. The
-    method is the first folder under ``root``; the seed is the run folder's ``seed<k>``."""
+    run folder is ``seed<k>`` and its parent is named after the method, in every layout
+    (``<method>/seed<k>``, ``<algo>/<method>/seed<k>``); when runs of several algorithms share a
+    method and seed, the method is labelled ``<method> (<algo>)`` so that their curves stay
+    apart."""
+    root = Path(root)
     found = []
-    for scalars in sorted(Path(root).rglob("train/scalars")):
+    for scalars in sorted(root.rglob("train/scalars")):
         run = scalars.parent.parent
-        if not run.name.startswith("seed"):
-            continue
-        method = run.relative_to(root).parts[0]
-        found.append((method, int(run.name.removeprefix("seed")), run))
-    return found
+        if run.name.startswith("seed") and run.name.removeprefix("seed").isdigit():
+            found.append((run.parent.name, int(run.name.removeprefix("seed")), run))
+    seen: dict[tuple[str, int], int] = {}
+    for method, seed, _ in found:
+        seen[(method, seed)] = seen.get((method, seed), 0) + 1
+    shared = {method for (method, _), count in seen.items() if count > 1}
+    return [
+        (f"{method} ({run.parent.parent.name})" if method in shared else method, seed, run)
+        for method, seed, run in found
+    ]
+
+
+def run_config(run: Path) -> dict | None:
+    """A run's resolved config: ``config.yaml`` in the run folder, or Hydra's
+    ``.hydra/config.yaml``; None without either."""
+    for path in (run / "config.yaml", run / ".hydra" / "config.yaml"):
+        if path.is_file():
+            return yaml.safe_load(path.read_text())
+    return None
 
 
 def _read(path: Path) -> pd.DataFrame:
@@ -69,8 +87,8 @@ def run_phases(config: dict, curves: pd.DataFrame, rl_frames: float | None = Non
     :data:`RL_MARKER` (None: none logged; the config's ``algo.total_frames`` is used). Returns
     dicts ``phase`` (label), ``start``, ``end`` (frames): "warm start" (behaviour cloning of
     ``algo.warm_start``, ``algo.warm_start_frames`` long) when there is one, the RL phase when it
-    ran ("MADDPG", or ``algo.name`` upper-cased, e.g. "MAPPO"), "ES" from there to the last logged
-    frame when ``algo.es_iterations`` > 0.
+    ran ("MAPPO" or "IPPO" for a PPO ``algo.name``, else "MADDPG"), "ES" from there to the last
+    logged frame when ``algo.es_iterations`` > 0.
     """
     algo = config.get("algo", {})
     warm = algo.get("warm_start", "none") not in (None, "none")
@@ -83,26 +101,27 @@ def run_phases(config: dict, curves: pd.DataFrame, rl_frames: float | None = Non
             {"phase": f"warm start (clone of {algo['warm_start']})", "start": 0.0, "end": offset}
         )
     if rl > 0:
-        name = str(algo.get("name") or "maddpg").upper()  # PPO configs name their variant
-        phases.append({"phase": name, "start": offset, "end": offset + rl})
+        name = str(algo.get("name") or "")
+        label = name.upper() if "ppo" in name else "MADDPG"  # mappo, ippo; else MADDPG's loop
+        phases.append({"phase": label, "start": offset, "end": offset + rl})
     if algo.get("es_iterations", 0) and last > rl:
         phases.append({"phase": "ES", "start": offset + rl, "end": offset + last})
     return phases
 
 
 def read_phases(root: str | Path, curves: pd.DataFrame | None = None) -> pd.DataFrame:
-    """:func:`run_phases` of every run under ``root`` (each run's ``.hydra/config.yaml`` and its
+    """:func:`run_phases` of every run under ``root`` (each run's :func:`run_config` and its
     logged :data:`RL_MARKER`), tidy: method, seed, phase, start, end (frames)."""
     curves = read_curves(root, phases=False) if curves is None else curves
     rows = []
     for method, seed, run in runs(root):
-        config_path = run / ".hydra" / "config.yaml"
-        if not config_path.is_file():
+        config = run_config(run)
+        if config is None:
             continue
         marker = run / "train" / "scalars" / f"{RL_MARKER}.csv"
         rl_frames = float(_read(marker)["frames"].max()) if marker.is_file() else None
         mine = curves[(curves["method"] == method) & (curves["seed"] == seed)]
-        for phase in run_phases(yaml.safe_load(config_path.read_text()), mine, rl_frames):
+        for phase in run_phases(config, mine, rl_frames):
             rows.append({"method": method, "seed": seed, **phase})
     return pd.DataFrame(rows, columns=PHASE_COLUMNS)
 
