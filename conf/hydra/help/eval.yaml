@@ -17,7 +17,7 @@ template: |-
     mtorch-eval methods=[ours,nearest_one,eager_handset]      # the published actors vs baselines
     mtorch-eval methods=[nearest,nearest_one] trials=20 jobs=2
     mtorch-eval grid@grids.A=train_cell '~grids.B'            # only the training cell
-    mtorch-eval methods=[ours,local] checkpoint_dir=outputs/train train_seeds=[0]
+    mtorch-eval methods=[ours,local] checkpoint_dir=outputs/train/es train_seeds=[0]
     mtorch-eval env.contact_radius=0.3 per_trial=true
 
   == Config groups (group=option) ==

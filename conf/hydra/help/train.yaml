@@ -8,10 +8,11 @@ template: |-
 
   Trains the shared actor of one learned method (ours, local, nocom or nodynamics) on the
   training cell (N=3 robots, M=6 objects, P=0.5) with the chosen algorithm, evaluates it on
-  held-out trials as it goes and keeps the best actor. It writes into its run folder under
-  outputs/train/ (printed at the start): the metrics under train/scalars/, checkpoints/last.pt
-  (exact resume), checkpoints/actor.pt (final actor) and checkpoints/best.pt (best held-out
-  actor). Overrides are key=value; the fields are documented in mtorch/config.py (TrainConfig).
+  held-out trials as it goes and keeps the best actor. It writes into its run folder,
+  outputs/train/<algo>/<method>/seed<k>/ (printed at the start): config.yaml, the metrics under
+  train/scalars/, checkpoints/last.pt (exact resume), checkpoints/actor.pt (final actor) and
+  checkpoints/best.pt (best held-out actor). Overrides are key=value; the fields are documented
+  in mtorch/config.py (TrainConfig).
 
   == Examples ==
     mtorch-train method=local seed=2                       # one ablation, one seed
