@@ -114,7 +114,13 @@ def test_the_misplaced_multirun_flag_is_caught():
 # --------------------------------------------------------------------------------------------
 
 GROUPS = {
-    "train": {"method": "method", "algo": "algo", "env": "env", "sweep": "+sweep"},
+    "train": {
+        "method": "method",
+        "algo": "algo",
+        "env": "env",
+        "sweep": "+sweep",
+        "search": "+search",
+    },
     "eval": {"grid": "grid@grids.A", "env": "env", "method": "methods"},
     "reproduce": {"preset": "preset"},
 }

@@ -26,6 +26,8 @@ template: |-
     algo            es, maddpg, maddpg_bc, maddpg_handset, mappo, ippo (from scratch)
     env             transport
     +sweep          train (with -m)
+    +search         maddpg (with -m: an Optuna search of its hyper-parameters;
+                    pip install -e ".[search]")
     hydra/launcher  local_parallel, local_submitit, slurm (with -m; pip install -e ".[sweep]")
 
   == Frequent keys ==
