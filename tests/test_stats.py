@@ -134,6 +134,9 @@ def test_gap_table_measures_the_share_of_the_oracle_gap():
     )
     gap = gap_table(results)
     assert list(gap.columns) == ["ours", "nearest"]
+    # cells in order of appearance, whatever their values
+    other = results.assign(P=0.0)
+    assert gap_table(pd.concat([results, other])).index.get_level_values("P").tolist() == [0.5, 0]
     assert gap.iloc[0].tolist() == pytest.approx([0.4, -0.2])
     assert gap.attrs["sr"].iloc[0].tolist() == [1.0, 0.5]
     assert gap_table(results[results["method"] != "oracle"]).empty

@@ -238,8 +238,9 @@ def gap_table(results: pd.DataFrame, reference: str = REFERENCE, bound: str = BO
     SR, since TT counts only the solved trials (a method that fails the hard trials looks fast).
     """
     mean = results.groupby([*CELL, "method"], sort=False)[["SR", "TT"]].mean()
-    tt = mean["TT"].unstack("method")
-    sr = mean["SR"].unstack("method")
+    cells = pd.MultiIndex.from_frame(results[CELL].drop_duplicates())  # in order of appearance
+    tt = mean["TT"].unstack("method").reindex(cells)
+    sr = mean["SR"].unstack("method").reindex(cells)
     methods = [m for m in dict.fromkeys(results["method"]) if m not in (reference, bound)]
     if reference not in tt or bound not in tt or not methods:
         empty = pd.DataFrame(columns=methods, dtype=float)
