@@ -7,7 +7,8 @@ import math
 
 import pytest
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import ParallelEnv, SerialEnv
 from torchrl.envs.utils import check_env_specs
 
 from mtorch.envs.transport import (
@@ -18,10 +19,13 @@ from mtorch.envs.transport import (
     integrate_priorities,
     nearest_objects,
     nearest_robots,
+    observation_layout,
+    observation_scaling,
     observe,
     physics_period,
     select_objects,
 )
+from mtorch.modules.actor import ObservationScale
 
 VARIANTS = {
     "ours": {},
@@ -75,6 +79,8 @@ def _expected_shapes(cfg: TransportConfig, b: int) -> dict:
         ("info", "r1"): ((b, 1), f),
         ("info", "r2"): ((b, 1), f),
         ("info", "n_moving"): ((b, 1), f),
+        ("agents", "done"): ((b, n, 1), bl),
+        ("agents", "terminated"): ((b, n, 1), bl),
         "done": ((b, 1), bl),
         "terminated": ((b, 1), bl),
         "truncated": ((b, 1), bl),
@@ -138,6 +144,24 @@ def test_truncated_at_horizon(make_env, random_actions, next_step):
         assert td.get(("next", "done")).all() == last
         assert not td.get(("next", "terminated")).any()
         td = next_step(env, td)
+
+
+def test_done_and_terminated_are_repeated_per_robot(make_env, random_actions, next_step):
+    env = make_env(num_envs=3, n_robots=2, n_objects=1, horizon=40)
+    assert ("agents", "done") in env.done_keys and ("agents", "terminated") in env.done_keys
+    td, g = env.reset(), torch.Generator().manual_seed(0)
+    seen = set()
+    for _ in range(40):
+        td = env.step(td.update(random_actions(env, g)))
+        after = td.get("next")
+        for key in ("done", "terminated"):
+            root = after.get(key)  # [B, 1]
+            assert torch.equal(after.get(("agents", key)), root.unsqueeze(1).expand(3, 2, 1))
+            seen.update(root.flatten().tolist())
+        if after.get("done").all():
+            break
+        td = next_step(env, td)
+    assert seen == {False, True}  # both values were exercised
 
 
 # --------------------------------------------------------------------------------------------
@@ -580,6 +604,103 @@ def test_initial_state_is_drawn_per_spec(make_env):
     assert (td.get(("agents", "phi")) == 0).all()  # [ours] φ starts at 0
 
 
+def test_without_a_seed_each_env_draws_its_own(make_env):
+    torch.manual_seed(0)
+    state = torch.get_rng_state()
+    first, second = (TransportEnv(make_env().cfg, num_envs=2) for _ in range(2))
+    assert torch.equal(torch.get_rng_state(), state)  # the global generator is left alone
+    assert first.seed != second.seed
+    assert not torch.equal(
+        first.reset()["agents", "position"], second.reset()["agents", "position"]
+    )
+    # the drawn seed reproduces the env
+    again = TransportEnv(first.cfg, num_envs=2, seed=first.seed)
+    assert torch.equal(again.reset()["agents", "position"], first._state["robot_pos"])
+
+
+def _workers_differ(batched) -> bool:
+    try:
+        position = batched.reset().get(("agents", "position"))  # [workers, B, N, 2]
+    finally:
+        batched.close()
+    return not torch.equal(position[0], position[1])
+
+
+def test_serial_env_workers_without_set_seed_differ(tiny_cfg):
+    assert _workers_differ(SerialEnv(2, lambda: TransportEnv(tiny_cfg, num_envs=2)))
+
+
+@pytest.mark.slow
+def test_parallel_env_workers_without_set_seed_differ(tiny_cfg):
+    assert _workers_differ(ParallelEnv(2, lambda: TransportEnv(tiny_cfg, num_envs=2)))
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"n_robots": True}, "env.n_robots=True must be an integer"),
+        ({"substeps": 10.0}, "env.substeps=10.0 must be an integer"),
+        ({"object_speed": math.inf}, "env.object_speed=inf must be a finite number"),
+        ({"heavy_prob": math.nan}, "env.heavy_prob=nan must be a finite number"),
+        ({"k_phi": "0.2"}, "env.k_phi='0.2' must be a finite number"),
+        ({"capacity": False}, "env.capacity=False must be a finite number"),
+        ({"goal_center": [math.nan, 5.0]}, r"env.goal_center=\[nan, 5.0\] must be \[x, y\]"),
+        ({"goal_center": [5.0, 5.0, 1.0]}, r"env.goal_center=\[5.0, 5.0, 1.0\] must be"),
+        ({"light_mass": 4.0}, "env.light_mass=4.0 must not exceed heavy_mass=3.0"),
+        ({"global_comm": 1}, "env.global_comm=1 must be true or false"),
+    ],
+)
+def test_bad_config_values_are_rejected_by_name(changes, match):
+    with pytest.raises(ValueError, match=match):
+        TransportConfig(**changes)
+
+
+def _devices(env: TransportEnv) -> dict[str, torch.device]:
+    """The device of every tensor, tensordict and generator the env holds."""
+    held = {}
+    for name, value in {**vars(env), **dict(env.named_buffers())}.items():
+        if isinstance(value, (torch.Tensor, TensorDictBase, torch.Generator)):
+            held[name] = torch.device(value.device)
+    return held
+
+
+def test_everything_the_env_holds_moves_with_it(make_env):
+    env = make_env(num_envs=2)
+    env.reset()
+    held = _devices(env)
+    assert {"goals", "rng", "_state"} <= set(held)
+    for target in ["cpu"] + (["cuda"] if torch.cuda.is_available() else []):
+        env.to(target)
+        device = torch.device(target)
+        assert env.device.type == device.type
+        assert {name: d.type for name, d in _devices(env).items()} == dict.fromkeys(
+            held, device.type
+        )
+        assert env.full_observation_spec[("agents", "observation")].device.type == device.type
+        env.rollout(2)  # and it still steps there
+
+
+def test_observation_scaling_is_the_actors(make_env, random_actions, next_step):
+    cfg = make_env().cfg
+    shift, scale = observation_scaling(cfg)
+    layout = observation_layout(cfg)
+    module = ObservationScale(cfg)
+    assert set(module.state_dict()) == {"shift", "scale"}
+    assert torch.equal(module.shift, shift) and torch.equal(module.scale, scale)
+    # the numbers the published checkpoints were trained with
+    assert shift[layout["own_position"]].tolist() == [5.0, 5.0]
+    assert (shift[layout["own_position"].stop :] == 0).all()
+    for name in ("own_position", "robot_position", "object_position", "goal_position"):
+        assert (scale[layout[name]] == torch.tensor(2.0 / 6.0)).all()
+    assert (scale[layout["object_velocity"]] == torch.tensor(1.0 / 0.25)).all()
+    assert (scale[layout["own_priority"]] == 1).all() and (scale[layout["object_valid"]] == 1).all()
+    env = make_env(num_envs=3)
+    td, _ = env.reset(), None
+    td = next_step(env, env.step(td.update(random_actions(env, torch.Generator().manual_seed(0)))))
+    obs = td.get(("agents", "observation"))
+    assert torch.equal(env.scale_observation(obs), module(obs))
+
+
 # --------------------------------------------------------------------------------------------
 # Bad actions
 # --------------------------------------------------------------------------------------------
@@ -604,7 +725,70 @@ def test_out_of_range_selection_is_rejected(make_env, index):
         env.step(td.set(env.action_key, action))
 
 
-@pytest.mark.parametrize("num_envs", [0, -2, 1.5])
+def _priority_action(env: TransportEnv, **kw) -> torch.Tensor:
+    return torch.full(env.full_action_spec[env.action_key].shape, 0.5, **kw)
+
+
+@pytest.mark.parametrize(
+    "make_action, error, match",
+    [
+        (lambda a: a[..., :3], ValueError, r"expected shape \(1, 3, 4\), got \(1, 3, 3\)"),
+        (lambda a: torch.cat([a, a[..., :1]], -1), ValueError, r"expected shape .*got \(1, 3, 5\)"),
+        (lambda a: a[..., None], ValueError, r"expected shape .*got \(1, 3, 4, 1\)"),
+        (lambda a: a.long(), TypeError, "expected float32 .*got torch.int64"),
+        (lambda a: a.bool(), TypeError, "expected float32 .*got torch.bool"),
+        (lambda a: a.index_fill(2, torch.tensor([1]), math.inf), ValueError, "finite.*inf"),
+    ],
+)
+def test_bad_priority_actions_are_rejected_with_what_was_expected(
+    make_env, make_action, error, match
+):
+    env = make_env()
+    td = env.reset()
+    with pytest.raises(error, match=match) as caught:
+        env.step(td.set(env.action_key, make_action(_priority_action(env))))
+    assert "('agents', 'action')" in str(caught.value)  # the message names the key
+
+
+def test_float64_priorities_are_cast_to_float32(make_env, td_equal):
+    outputs = []
+    for dtype in (torch.float32, torch.float64):
+        env = make_env(num_envs=2, seed=3)
+        td = env.reset()
+        action = torch.rand(2, 3, 4, generator=torch.Generator().manual_seed(0)).to(dtype)
+        outputs.append(env.step(td.set(env.action_key, action)).get("next"))
+    assert td_equal(*outputs)
+
+
+@pytest.mark.parametrize(
+    "dtype, error, match",
+    [
+        (torch.float32, TypeError, "expected int64 .*got torch.float32"),
+        (torch.bool, TypeError, "expected int64 .*got torch.bool"),
+    ],
+)
+def test_select_indices_must_be_integers(make_env, dtype, error, match):
+    env = make_env(action_mode="select")
+    td = env.reset()
+    action = torch.ones(env.full_action_spec[env.action_key].shape, dtype=dtype)
+    with pytest.raises(error, match=match):
+        env.step(td.set(env.action_key, action))
+    # other integer dtypes are cast
+    env.step(
+        td.set(env.action_key, action.to(torch.int32) if dtype != torch.bool else action.int())
+    )
+
+
+def test_missing_action_and_step_before_reset_are_clear_errors(make_env):
+    env = make_env()
+    with pytest.raises(RuntimeError, match=r"step\(\) before reset\(\)"):
+        env.step(TensorDict({env.action_key: _priority_action(env)}, batch_size=[1]))
+    td = env.reset()
+    with pytest.raises(KeyError, match=r"'agents', 'action'.*missing.*float32.*\(1, 3, 4\)"):
+        env.step(td.exclude(env.action_key))
+
+
+@pytest.mark.parametrize("num_envs", [0, -2, 1.5, True])
 def test_bad_num_envs_is_rejected(num_envs):
     with pytest.raises(ValueError, match="num_envs"):
         TransportEnv(TransportConfig(), num_envs=num_envs)
@@ -923,3 +1107,150 @@ def test_restore_continues_exactly_and_only_once(make_env, random_actions):
     assert not torch.equal(
         other.reset().get(("agents", "position")), snapshot["state"]["robot_pos"]
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Bit for bit against the kernels of c46af1e (before the speed work of issue 16)
+# --------------------------------------------------------------------------------------------
+
+
+def _c46af1e_physics_period(robot_pos, object_pos, mass, delivered, selection, goals, cfg):
+    """physics_period as of c46af1e, verbatim but for names: the reference the faster kernel
+    must match bit for bit."""
+    rx, ry = robot_pos[..., 0].contiguous(), robot_pos[..., 1].contiguous()
+    ox, oy = object_pos[..., 0].contiguous(), object_pos[..., 1].contiguous()
+    gx, gy = goals[:, 0], goals[:, 1]
+    needed = mass / cfg.capacity - 1e-6
+    robot_step, object_step = cfg.robot_speed * cfg.dt, cfg.object_speed * cfg.dt
+    reach = cfg.contact_radius + 1e-5
+    no_crew = torch.zeros_like(mass)
+    for _ in range(cfg.substeps):
+        to_x, to_y = gx - ox, gy - oy
+        goal_distance = torch.hypot(to_x, to_y)
+        delivered = delivered | (goal_distance < cfg.delivery_tolerance)
+        dx, dy = ox.gather(1, selection) - rx, oy.gather(1, selection) - ry
+        distance = torch.hypot(dx, dy)
+        contact = distance <= reach
+        crew = no_crew.scatter_add(1, selection, contact.to(no_crew.dtype))
+        moving = (crew >= needed) & ~delivered
+        scale = (
+            goal_distance.clamp(max=object_step).mul_(moving).div_(goal_distance.clamp_min(1e-9))
+        )
+        move_x, move_y = to_x * scale, to_y * scale
+        ox, oy = ox + move_x, oy + move_y
+        carried = contact & moving.gather(1, selection)
+        walk = (distance - cfg.contact_radius).clamp_(0.0, robot_step).mul_(~contact)
+        walk = walk.div_(distance.clamp_min(1e-9))
+        rx = rx + torch.where(carried, move_x.gather(1, selection), dx * walk)
+        ry = ry + torch.where(carried, move_y.gather(1, selection), dy * walk)
+    delivered = delivered | (torch.hypot(gx - ox, gy - oy) < cfg.delivery_tolerance)
+    return torch.stack([rx, ry], -1), torch.stack([ox, oy], -1), delivered
+
+
+def _c46af1e_integrate_priorities(phi, reference, pulled, sends, listens, cfg):
+    """integrate_priorities as of c46af1e."""
+    gain = cfg.k_phi * cfg.dt
+    if cfg.priority_dynamics:
+        pull = gain * pulled.to(phi.dtype)
+    else:
+        phi = torch.where(pulled, reference, phi)
+        pull = torch.zeros_like(phi)
+    d = sends.to(phi.dtype).unsqueeze(1)
+    listen = gain * listens.to(phi.dtype).unsqueeze(-1)
+    keep = 1.0 - pull - listen * d.sum(-1, keepdim=True)
+    drive = pull * reference
+    for _ in range(cfg.substeps):
+        broadcast = torch.bmm(d, phi)
+        phi = torch.addcmul(drive, keep, phi).addcmul_(listen, broadcast).clamp_(0.0, 1.0)
+    return phi
+
+
+def _c46af1e_k_smallest(distance, k):
+    """_k_smallest as of c46af1e."""
+    values, indices = [], []
+    for _ in range(min(k, distance.shape[-1])):
+        value, index = distance.min(-1, keepdim=True)
+        values.append(value)
+        indices.append(index)
+        distance = distance.scatter(-1, index, math.inf)
+    value, index = torch.cat(values, -1), torch.cat(indices, -1)
+    if index.shape[-1] < k:
+        pad = (0, k - index.shape[-1])
+        value = torch.nn.functional.pad(value, pad, value=math.inf)
+        index = torch.nn.functional.pad(index, pad, value=0)
+    valid = value.isfinite()
+    return index.masked_fill(~valid, 0), valid
+
+
+def test_physics_period_is_bit_identical_to_c46af1e():
+    cfg = TransportConfig(n_robots=6, n_objects=10)
+    state = _random_physics_state(cfg, 256, seed=10)
+    robot_pos, object_pos, mass, delivered, selection = state
+    goals = goal_positions(cfg, CPU)
+    g = torch.Generator().manual_seed(11)
+    for period in range(40):  # chained: robots arrive, crews form, objects are delivered
+        if period % 8 == 7:  # new selections now and then
+            selection = torch.randint(cfg.n_objects, selection.shape, generator=g)
+        args = (robot_pos, object_pos, mass, delivered, selection, goals, cfg)
+        new, old = physics_period(*args), _c46af1e_physics_period(*args)
+        assert all(torch.equal(a, b) for a, b in zip(new, old)), period
+        robot_pos, object_pos, delivered = new
+    assert delivered.float().mean() > 0.2  # the run did carry and deliver
+
+
+@pytest.mark.parametrize("dynamics", [True, False])
+def test_integrate_priorities_is_bit_identical_to_c46af1e(dynamics):
+    cfg = TransportConfig(n_robots=6, n_objects=10, priority_dynamics=dynamics)
+    g = torch.Generator().manual_seed(12)
+    b, n, m = 512, 6, 10
+    phi, c = torch.rand(b, n, m, generator=g), torch.rand(b, n, m, generator=g)
+    pulled = torch.rand(b, n, m, generator=g) < 0.3
+    sends, listens = torch.rand(b, n, generator=g) < 0.5, torch.rand(b, n, generator=g) < 0.5
+    for _ in range(5):
+        out = integrate_priorities(phi, c, pulled, sends, listens, cfg)
+        assert torch.equal(out, _c46af1e_integrate_priorities(phi, c, pulled, sends, listens, cfg))
+        phi = out
+
+
+def test_rollout_is_bit_identical_with_c46af1e_kernels(monkeypatch, random_actions, next_step):
+    """The whole env (specs, gates, selection, bookkeeping, observation) with the new kernels
+    against the same env with the c46af1e kernels swapped back in."""
+    from mtorch.envs import transport
+
+    cfg = TransportConfig(n_robots=6, n_objects=10, horizon=200)
+
+    def rollout():
+        env = TransportEnv(cfg, num_envs=64, seed=3)
+        td, g, out = env.reset(), torch.Generator().manual_seed(0), []
+        for _ in range(60):
+            td = env.step(td.update(random_actions(env, g)))
+            out.append(td.get("next").clone())
+            td = next_step(env, td)
+        return out
+
+    new = rollout()
+    monkeypatch.setattr(transport, "physics_period", _c46af1e_physics_period)
+    monkeypatch.setattr(transport, "integrate_priorities", _c46af1e_integrate_priorities)
+    monkeypatch.setattr(transport, "_k_smallest", _c46af1e_k_smallest)
+    old = rollout()
+    for a, b in zip(new, old):
+        assert all(torch.equal(a.get(k), b.get(k)) for k in a.keys(True, True))
+    assert new[-1].get(("objects", "delivered")).any()
+
+
+@pytest.mark.slow
+def test_compiled_observation_is_bit_identical(random_actions, next_step):
+    """compile_kernels=True (inductor) gives the eager env's outputs bit for bit."""
+
+    def rollout(compiled: bool):
+        cfg = TransportConfig(n_robots=6, n_objects=10, compile_kernels=compiled)
+        env = TransportEnv(cfg, num_envs=64, seed=3)
+        td, g, out = env.reset(), torch.Generator().manual_seed(0), []
+        for _ in range(20):
+            td = env.step(td.update(random_actions(env, g)))
+            out.append(td.get("next").clone())
+            td = next_step(env, td)
+        return out
+
+    for a, b in zip(rollout(False), rollout(True)):
+        assert all(torch.equal(a.get(k), b.get(k)) for k in a.keys(True, True))

@@ -1,5 +1,5 @@
 """The transport environment (SPEC §1–2)."""
 
-from mtorch.envs.transport import TransportConfig, TransportEnv, advance
+from mtorch.envs.transport import TransportConfig, TransportEnv, advance, observation_scaling
 
-__all__ = ["TransportConfig", "TransportEnv", "advance"]
+__all__ = ["TransportConfig", "TransportEnv", "advance", "observation_scaling"]

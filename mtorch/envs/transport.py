@@ -29,11 +29,26 @@ The environment is batched over ``num_envs`` independent scenarios. Keys and sha
                                                      number of objects that moved in the period
     "done", "terminated", "truncated"  [B, 1]  terminated when every object is delivered,
                                                 truncated at ``horizon`` steps
+    ("agents", "done"), ("agents", "terminated")  [B, N, 1]  the same, repeated per robot (as
+                                                TorchRL's VMAS wrapper does) for multi-agent losses
+
+Actions are checked once per step (:func:`check_action`): the key must be present, the shape
+exactly the spec's, the values finite. In ``"priority"`` mode any floating dtype is accepted and
+cast to float32, and values outside [0, 1] are clipped to [0, 1] (so a tanh policy widened past
+the bounds reaches them); in ``"select"`` mode any integer dtype is accepted and cast to int64,
+and every index must lie in [0, M − 1]. Calling ``step`` before ``reset`` is an error.
+
+Without an explicit ``seed`` each environment draws a fresh one from the OS (``env.seed`` says
+which), so two environments never share scenarios by accident. Observations are raw metres and
+m/s; :func:`observation_scaling` (or ``env.scale_observation``) is the fixed affine map the
+project's actor applies before its network.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -98,25 +113,45 @@ class TransportConfig:
     """First-order lag towards c. False sets φ = c on the K objects at once (No-dynamics)."""
     action_mode: str = "priority"
     """"priority": action is (c, α, β). "select": action is the object index (scripted)."""
+    compile_kernels: bool = False
+    """torch.compile (inductor) the observation kernel, the one kernel it speeds up on CPU
+    (docs/speed.md): bit-identical results, a one-off compile per shape; eager if that fails."""
 
     def __post_init__(self) -> None:
+        for name in _FLOAT_FIELDS:
+            value = getattr(self, name)
+            _require(
+                _is_real(value) and math.isfinite(value), name, value, "must be a finite number"
+            )
         positive = ("light_mass", "heavy_mass", "capacity", "robot_speed", "object_speed")
         positive += ("delivery_tolerance", "period", "goal_radius")
         for name in positive:
             _require(getattr(self, name) > 0, name, getattr(self, name), "must be > 0")
         for name in ("n_robots", "n_objects", "n_neighbours", "substeps", "horizon"):
             value = getattr(self, name)
-            _require(isinstance(value, int) and value >= 1, name, value, "must be an integer >= 1")
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+            _require(ok, name, value, "must be an integer >= 1")
         _require(0.0 <= self.heavy_prob <= 1.0, "heavy_prob", self.heavy_prob, "must be in [0, 1]")
         for name in ("contact_radius", "k_phi", "motion_weight"):
             _require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
+        _require(
+            self.light_mass <= self.heavy_mass,
+            "light_mass",
+            self.light_mass,
+            f"must not exceed heavy_mass={self.heavy_mass}",
+        )
         _require(
             self.arena_low < self.arena_high,
             "arena_high",
             self.arena_high,
             f"must exceed arena_low={self.arena_low}",
         )
-        _require(len(self.goal_center) == 2, "goal_center", self.goal_center, "must be [x, y]")
+        center = list(self.goal_center)
+        ok = len(center) == 2 and all(_is_real(v) and math.isfinite(v) for v in center)
+        _require(ok, "goal_center", self.goal_center, "must be [x, y] of finite numbers")
+        for name in ("global_comm", "observe_priorities", "priority_dynamics", "compile_kernels"):
+            value = getattr(self, name)
+            _require(isinstance(value, bool), name, value, "must be true or false")
         _require(
             self.action_mode in ACTION_MODES,
             "action_mode",
@@ -147,6 +182,30 @@ class TransportConfig:
     def action_dim(self) -> int:
         """Width of the action: (c_1..c_K, α, β) or one object index."""
         return self.n_neighbours + 2 if self.action_mode == "priority" else 1
+
+
+_FLOAT_FIELDS = (
+    "heavy_prob",
+    "light_mass",
+    "heavy_mass",
+    "capacity",
+    "arena_low",
+    "arena_high",
+    "goal_radius",
+    "robot_speed",
+    "object_speed",
+    "contact_radius",
+    "delivery_tolerance",
+    "period",
+    "k_phi",
+    "motion_weight",
+)
+"""TransportConfig fields that must be finite real numbers."""
+
+
+def _is_real(value) -> bool:
+    """An int or float, but not a bool (``True`` would pass as 1)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _require(ok: bool, name: str, value, why: str) -> None:
@@ -228,8 +287,9 @@ def integrate_priorities(
     # keep = 1 − g(pull + σ Σ_j d_j), drive = g·pull·c, all held fixed over the period.
     keep = 1.0 - pull - listen * d.sum(-1, keepdim=True)  # [B, N, M]
     drive = pull * reference
+    broadcast = phi.new_empty(phi.shape[0], 1, phi.shape[2])  # Σ_j d_j φ_j, [B, 1, M]
     for _ in range(cfg.substeps):
-        broadcast = torch.bmm(d, phi)  # Σ_j d_j φ_j, [B, 1, M]
+        torch.bmm(d, phi, out=broadcast)
         phi = torch.addcmul(drive, keep, phi).addcmul_(listen, broadcast).clamp_(0.0, 1.0)
     return phi
 
@@ -262,7 +322,10 @@ def physics_period(
     # Per coordinate ([B, N] and [B, M] tensors): contiguous and a third faster than [..., 2].
     rx, ry = robot_pos[..., 0].contiguous(), robot_pos[..., 1].contiguous()
     ox, oy = object_pos[..., 0].contiguous(), object_pos[..., 1].contiguous()
-    gx, gy = goals[:, 0], goals[:, 1]
+    gx, gy = goals[:, 0].contiguous(), goals[:, 1].contiguous()
+    # Each robot's selected object, kept per robot: moved by the object's own move each sub-step
+    # (the same sums as gathering the moved object, one gather fewer per coordinate).
+    tx, ty = ox.gather(1, selection), oy.gather(1, selection)  # [B, N]
     needed = mass / cfg.capacity - 1e-6  # robots in contact needed to move each object, [B, M]
     robot_step, object_step = cfg.robot_speed * cfg.dt, cfg.object_speed * cfg.dt
     reach = cfg.contact_radius + _CONTACT_EPS
@@ -271,7 +334,7 @@ def physics_period(
         to_x, to_y = gx - ox, gy - oy  # towards the goal, [B, M]
         goal_distance = torch.hypot(to_x, to_y)
         delivered = delivered | (goal_distance < cfg.delivery_tolerance)
-        dx, dy = ox.gather(1, selection) - rx, oy.gather(1, selection) - ry  # [B, N]
+        dx, dy = tx - rx, ty - ry  # [B, N]
         distance = torch.hypot(dx, dy)
         contact = distance <= reach
         crew = no_crew.scatter_add(1, selection, contact.to(no_crew.dtype))  # [B, M]
@@ -282,14 +345,22 @@ def physics_period(
         )
         move_x, move_y = to_x * scale, to_y * scale
         ox, oy = ox + move_x, oy + move_y
-        carried = contact & moving.gather(1, selection)  # [B, N]
+        carry_x, carry_y = move_x.gather(1, selection), move_y.gather(1, selection)  # [B, N]
+        tx, ty = tx + carry_x, ty + carry_y
         walk = (distance - cfg.contact_radius).clamp_(0.0, robot_step).mul_(~contact)
         walk = walk.div_(distance.clamp_min(1e-9))
-        rx = rx + torch.where(carried, move_x.gather(1, selection), dx * walk)
-        ry = ry + torch.where(carried, move_y.gather(1, selection), dy * walk)
+        # In contact: carried along with the object, or a zero move if it does not move.
+        rx = rx + torch.where(contact, carry_x, dx * walk)
+        ry = ry + torch.where(contact, carry_y, dy * walk)
     delivered = delivered | (torch.hypot(gx - ox, gy - oy) < cfg.delivery_tolerance)
-    robot_pos, object_pos = torch.stack([rx, ry], -1), torch.stack([ox, oy], -1)
-    return robot_pos, object_pos, delivered
+    return _pairs(rx, ry), _pairs(ox, oy), delivered
+
+
+def _pairs(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """x, y [B, R] → [B, R, 2]; twice as fast as ``torch.stack(..., -1)``."""
+    out = x.new_empty(*x.shape, 2)
+    out[..., 0], out[..., 1] = x, y
+    return out
 
 
 def nearest_objects(
@@ -323,11 +394,12 @@ def _k_smallest(distance: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Ten
     """Indices of the k smallest entries along the last axis, smallest first (ties: lowest
     index), by k passes of ``min``, which beat ``topk`` for the small k used here."""
     values, indices = [], []
-    for _ in range(min(k, distance.shape[-1])):
+    for slot in range(min(k, distance.shape[-1])):
+        if slot:  # rule out the previous pass's pick
+            distance = distance.scatter(-1, indices[-1], math.inf)
         value, index = distance.min(-1, keepdim=True)
         values.append(value)
         indices.append(index)
-        distance = distance.scatter(-1, index, math.inf)
     value, index = torch.cat(values, -1), torch.cat(indices, -1)
     if index.shape[-1] < k:  # fewer candidates than slots: pad
         pad = (0, k - index.shape[-1])
@@ -357,6 +429,24 @@ def observation_layout(cfg: TransportConfig) -> dict[str, slice]:
         layout[name] = slice(start, start + size)
         start += size
     return layout
+
+
+def observation_scaling(cfg: TransportConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """The fixed affine map ``(o − shift) · scale`` that brings positions (0..10 m) and velocities
+    (0..0.25 m/s) to comparable sizes before a network; a constant of the task, never learned.
+
+    The own position is centred on the arena and every position divided by half its width;
+    velocities are divided by the object speed; priorities and flags pass unchanged.
+    Returns shift, scale [obs_dim] float32 on the cpu (the actor keeps them as buffers).
+    """
+    layout = observation_layout(cfg)
+    shift, scale = torch.zeros(cfg.obs_dim), torch.ones(cfg.obs_dim)
+    span = cfg.arena_high - cfg.arena_low
+    shift[layout["own_position"]] = (cfg.arena_low + cfg.arena_high) / 2
+    for name in ("own_position", "robot_position", "object_position", "goal_position"):
+        scale[layout[name]] = 2.0 / span
+    scale[layout["object_velocity"]] = 1.0 / max(cfg.object_speed, 1e-6)
+    return shift, scale
 
 
 def observe(
@@ -407,6 +497,173 @@ def observe(
     return torch.cat(parts, -1)
 
 
+def place_references(
+    reference_k: torch.Tensor, object_index: torch.Tensor, object_valid: torch.Tensor, m: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """c_i placed at robot i's K objects: reference_k, object_index, object_valid [B, N, K].
+
+    Returns reference [B, N, M] (0 off the K objects) and pulled [B, N, M] bool (i's K objects).
+    Invalid (padding) slots go to a spare column, dropped after.
+    """
+    index = object_index.masked_fill(~object_valid, m)
+    spare = reference_k.new_zeros(*reference_k.shape[:-1], m + 1)
+    reference = spare.scatter(2, index, reference_k)[..., :m]
+    pulled = spare.scatter(2, index, 1.0)[..., :m].bool()
+    return reference, pulled
+
+
+def transition(
+    state: dict[str, torch.Tensor], action: torch.Tensor, goals: torch.Tensor, cfg: TransportConfig
+) -> dict[str, torch.Tensor]:
+    """One environment step, SPEC §2's order: gates, priorities, selection, then the physics.
+
+    ``state`` holds the tensors of :meth:`TransportEnv._initial_state` ([B, ...]); ``action`` is
+    checked and clipped ([B, N, K + 2] float or [B, N, 1] int64); goals [M, 2]. Returns the next
+    state, a new dict (the inputs are not modified).
+    """
+    m = cfg.n_objects
+    if cfg.action_mode == "priority":
+        k = cfg.n_neighbours
+        reference_k, alpha, beta = action[..., :k], action[..., k], action[..., k + 1]
+        selected_moved = state["moved"].gather(1, state["selection"])
+        sends, listens = communication_gates(alpha, beta, selected_moved, cfg.global_comm)
+        reference, pulled = place_references(
+            reference_k, state["object_index"], state["object_valid"], m
+        )
+        phi = integrate_priorities(state["phi"], reference, pulled, sends, listens, cfg)
+        # Delivered objects' priorities were zeroed when they were delivered and stay 0 here:
+        # nobody is pulled towards them and every broadcast value of theirs is 0.
+        selection = select_objects(phi, state["delivered"])
+    else:
+        selection, phi = action.squeeze(-1), state["phi"]
+        sends, listens = torch.zeros_like(state["sends"]), torch.zeros_like(state["listens"])
+    robot_pos, object_pos, delivered = physics_period(
+        state["robot_pos"],
+        state["object_pos"],
+        state["mass"],
+        state["delivered"],
+        selection,
+        goals,
+        cfg,
+    )
+    object_vel = (object_pos - state["object_pos"]) / cfg.period  # mean over the period
+    moved = (object_vel != 0).any(-1)  # [B, M]
+    newly = (delivered & ~state["delivered"]).sum(-1).to(phi.dtype)
+    target = object_pos.gather(1, selection.unsqueeze(-1).expand(-1, -1, 2))
+    at_object = length(target - robot_pos) <= cfg.contact_radius + _CONTACT_EPS
+    stuck = at_object & ~moved.gather(1, selection) & ~delivered.gather(1, selection)
+    object_index, object_valid = nearest_objects(robot_pos, object_pos, delivered, cfg.n_neighbours)
+    return {
+        "robot_pos": robot_pos,
+        "object_pos": object_pos,
+        "mass": state["mass"],
+        "delivered": delivered,
+        "object_vel": object_vel,
+        "moved": moved,
+        "phi": phi.masked_fill(delivered.unsqueeze(1), 0.0),
+        "selection": selection,
+        "sends": sends,
+        "listens": listens,
+        "stuck_time": torch.where(stuck, state["stuck_time"] + cfg.period, 0.0),
+        "object_index": object_index,
+        "object_valid": object_valid,
+        "steps": state["steps"] + 1,
+        "r1": newly,
+        "r2": length(object_vel).sum(-1),  # Σ_l ‖v_l‖
+        "n_moving": moved.sum(-1).to(phi.dtype),
+    }
+
+
+def observe_state(
+    state: dict[str, torch.Tensor], goals: torch.Tensor, cfg: TransportConfig
+) -> torch.Tensor:
+    """:func:`observe` of a state dict. Returns [B, N, obs_dim]."""
+    return observe(
+        state["robot_pos"],
+        state["object_pos"],
+        state["object_vel"],
+        goals,
+        state["phi"],
+        state["object_index"],
+        state["object_valid"],
+        cfg,
+    )
+
+
+def check_action(action: torch.Tensor | None, key, shape: torch.Size, cfg: TransportConfig):
+    """The action of one step, checked against the spec and cast to its dtype.
+
+    ``"priority"``: any floating dtype, cast to float32, finite (clipping comes later);
+    ``"select"``: any integer dtype, cast to int64, every index in [0, M − 1]. The shape must be
+    exactly ``shape``. Raises KeyError, TypeError or ValueError naming the key, what was expected
+    and what came.
+    """
+    priority = cfg.action_mode == "priority"
+    expected = "float32" if priority else "int64"
+    if action is None:
+        raise KeyError(
+            f"action {key!r} missing: expected a {expected} tensor of shape {tuple(shape)}"
+        )
+    if not isinstance(action, torch.Tensor):
+        raise TypeError(f"action {key!r}: expected a {expected} tensor, got {type(action)}")
+    if action.shape != shape:
+        raise ValueError(
+            f"action {key!r}: expected shape {tuple(shape)}, got {tuple(action.shape)}"
+        )
+    floating = action.is_floating_point()
+    integral = not floating and not action.is_complex() and action.dtype != torch.bool
+    if priority:
+        if not floating:
+            raise TypeError(
+                f"action {key!r}: expected {expected} priorities (any float dtype is cast), "
+                f"got {action.dtype}"
+            )
+        action = action.to(torch.float32)
+        finite = action.isfinite()
+        if not finite.all():
+            bad = (~finite).nonzero()[0].tolist()
+            raise ValueError(
+                f"action {key!r}: expected finite values, got {int((~finite).sum())} NaN or "
+                f"infinite entries (first at index {bad}: {action[tuple(bad)].item()})"
+            )
+        return action
+    if not integral:
+        raise TypeError(
+            f"action {key!r}: expected {expected} object indices (any integer dtype is cast), "
+            f"got {action.dtype}"
+        )
+    action = action.to(torch.int64)
+    bad = (action < 0) | (action >= cfg.n_objects)
+    if bad.any():
+        raise ValueError(
+            f"action {key!r}: expected object indices in [0, {cfg.n_objects - 1}], "
+            f"got {action[bad].unique().tolist()}"
+        )
+    return action
+
+
+class _Kernel:
+    """A pure kernel, run through ``torch.compile`` when asked; falls back to eager, with a
+    warning, if compilation fails (no C++ compiler, an unsupported op)."""
+
+    def __init__(self, fn, compiled: bool) -> None:
+        self.fn = fn
+        self.run = torch.compile(fn, dynamic=False) if compiled else fn
+
+    def __call__(self, *args):
+        if self.run is self.fn:
+            return self.fn(*args)
+        try:
+            return self.run(*args)
+        except Exception as error:  # noqa: BLE001 - any compiler failure: run eagerly instead
+            warnings.warn(
+                f"torch.compile of {self.fn.__name__} failed, running it eagerly: {error}",
+                stacklevel=2,
+            )
+            self.run = self.fn
+            return self.fn(*args)
+
+
 # --------------------------------------------------------------------------------------------
 # The environment: a thin shell that keeps the state and calls the kernels.
 # --------------------------------------------------------------------------------------------
@@ -419,25 +676,29 @@ class TransportEnv(EnvBase):
         cfg: the task, physics and method variant.
         num_envs: number of independent scenarios simulated together.
         device: where tensors live ("cpu" or "cuda").
-        seed: seed of the environment's own generator, which draws every initial state.
+        seed: seed of the environment's own generator, which draws every initial state;
+            ``None`` draws a fresh one from the OS (kept in ``env.seed``).
     """
 
     batch_locked = True
 
     def __init__(
-        self, cfg: TransportConfig, num_envs: int = 1, device: str = "cpu", seed: int = 0
+        self, cfg: TransportConfig, num_envs: int = 1, device: str = "cpu", seed: int | None = None
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.cfg = cfg
         self.num_envs = num_envs
-        self.goals = goal_positions(cfg, self.device)
+        # a buffer, so that env.to(device) moves it
+        self.register_buffer("goals", goal_positions(cfg, self.device), persistent=False)
         self._make_specs()
         self.rng = torch.Generator(device=self.device)
+        self.seed: int | None = None
         self.set_seed(seed)
         self._state: TensorDict | None = None
         self._restored = False
+        self._observe = _Kernel(observe_state, cfg.compile_kernels)
 
     def _make_specs(self) -> None:
         cfg, n, m = self.cfg, self.cfg.n_robots, self.cfg.n_objects
@@ -470,14 +731,41 @@ class TransportEnv(EnvBase):
         self.full_reward_spec_unbatched = Composite(
             agents=Composite(reward=Unbounded((n, 1)), shape=(n,))
         )
+        done = {"n": 2, "dtype": torch.bool}
         self.full_done_spec_unbatched = Composite(
-            done=Categorical(2, (1,), dtype=torch.bool),
-            terminated=Categorical(2, (1,), dtype=torch.bool),
-            truncated=Categorical(2, (1,), dtype=torch.bool),
+            done=Categorical(shape=(1,), **done),
+            terminated=Categorical(shape=(1,), **done),
+            truncated=Categorical(shape=(1,), **done),
+            agents=Composite(
+                done=Categorical(shape=(n, 1), **done),
+                terminated=Categorical(shape=(n, 1), **done),
+                shape=(n,),
+            ),
         )
 
     def _set_seed(self, seed: int | None) -> None:
-        self.rng.manual_seed(int(seed) if seed is not None else torch.seed())
+        # Without a seed, a fresh one from the OS: never the global torch generator, whose state
+        # belongs to the caller (torch.seed() would reseed it).
+        self.seed = int(seed) if seed is not None else int.from_bytes(os.urandom(8), "little") >> 1
+        self.rng.manual_seed(self.seed)
+
+    def to(self, device) -> TransportEnv:
+        """Move the env, its goals, state and generator to ``device``. A generator cannot change
+        device, so the new one is seeded from the old: reproducible, not the same stream."""
+        old = self.device
+        super().to(device)
+        if self.device != old:
+            seed = int(torch.randint(2**62, (1,), generator=self.rng, device=old).item())
+            self.rng = torch.Generator(device=self.device).manual_seed(seed)
+            if self._state is not None:
+                self._state = self._state.to(self.device)
+        return self
+
+    def scale_observation(self, observation: torch.Tensor) -> torch.Tensor:
+        """``(o − shift) · scale`` of :func:`observation_scaling`: what the project's actor feeds
+        its network. observation [*B, N, obs_dim] → the same shape."""
+        shift, scale = observation_scaling(self.cfg)
+        return (observation - shift.to(observation.device)) * scale.to(observation.device)
 
     # -- state ----------------------------------------------------------------------------
     def _initial_state(self) -> TensorDict:
@@ -534,108 +822,39 @@ class TransportEnv(EnvBase):
         return self._output(self._state, with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        cfg, s = self.cfg, self._state
-        action = tensordict.get(self.action_key)
-        if cfg.action_mode == "priority":
-            if torch.isnan(action).any():
-                raise ValueError(
-                    f"{self.action_key} contains NaN: {action[action.isnan()].numel()} "
-                    "entries of the action are NaN"
-                )
-            phi, selection, sends, listens = self._decide(s, action.clamp(0.0, 1.0))
-        else:
-            selection = action.squeeze(-1)
-            bad = (selection < 0) | (selection >= cfg.n_objects)
-            if bad.any():
-                raise ValueError(
-                    f"{self.action_key} holds object indices outside "
-                    f"[0, {cfg.n_objects - 1}]: {selection[bad].unique().tolist()}"
-                )
-            phi, sends, listens = (
-                s["phi"],
-                torch.zeros_like(s["sends"]),
-                torch.zeros_like(s["listens"]),
-            )
-        robot_pos, object_pos, delivered = physics_period(
-            s["robot_pos"], s["object_pos"], s["mass"], s["delivered"], selection, self.goals, cfg
+        if self._state is None:
+            raise RuntimeError("TransportEnv.step() before reset(): call env.reset() first")
+        key = self.action_key
+        action = check_action(
+            tensordict.get(key, None), key, self.full_action_spec[key].shape, self.cfg
         )
-        object_vel = (object_pos - s["object_pos"]) / cfg.period  # mean over the period
-        moved = (object_vel != 0).any(-1)  # [B, M]
-        newly = (delivered & ~s["delivered"]).sum(-1).to(phi.dtype)
-        target = object_pos.gather(1, selection.unsqueeze(-1).expand(-1, -1, 2))
-        at_object = length(target - robot_pos) <= cfg.contact_radius + _CONTACT_EPS
-        stuck = at_object & ~moved.gather(1, selection) & ~delivered.gather(1, selection)
-        object_index, object_valid = nearest_objects(
-            robot_pos, object_pos, delivered, cfg.n_neighbours
-        )
-        self._state = TensorDict(
-            robot_pos=robot_pos,
-            object_pos=object_pos,
-            mass=s["mass"],
-            delivered=delivered,
-            object_vel=object_vel,
-            moved=moved,
-            phi=phi.masked_fill(delivered.unsqueeze(1), 0.0),
-            selection=selection,
-            sends=sends,
-            listens=listens,
-            stuck_time=torch.where(stuck, s["stuck_time"] + cfg.period, 0.0),
-            object_index=object_index,
-            object_valid=object_valid,
-            steps=s["steps"] + 1,
-            r1=newly,
-            r2=length(object_vel).sum(-1),  # Σ_l ‖v_l‖
-            n_moving=moved.sum(-1).to(phi.dtype),
-            batch_size=s.batch_size,
-            device=self.device,
-        )
+        if self.cfg.action_mode == "priority":
+            action = action.clamp(0.0, 1.0)  # out-of-range priorities are clipped (docstring)
+        state = transition(self._state.to_dict(), action, self.goals, self.cfg)
+        self._state = TensorDict(state, batch_size=self.batch_size, device=self.device)
         return self._output(self._state, with_reward=True)
 
-    def _decide(self, s: TensorDict, action: torch.Tensor):
-        """Steps 1–3 of SPEC §2's order: gates, priority integration and selection."""
-        cfg, k = self.cfg, self.cfg.n_neighbours
-        reference_k, alpha, beta = action[..., :k], action[..., k], action[..., k + 1]
-        selected_moved = s["moved"].gather(1, s["selection"])
-        sends, listens = communication_gates(alpha, beta, selected_moved, cfg.global_comm)
-        # c_i placed at its K objects; invalid (padding) slots go to a spare column, dropped after
-        m = cfg.n_objects
-        index = s["object_index"].masked_fill(~s["object_valid"], m)
-        spare = s["phi"].new_zeros(*s["phi"].shape[:-1], m + 1)
-        reference = spare.scatter(2, index, reference_k)[..., :m]
-        pulled = spare.scatter(2, index, 1.0)[..., :m].bool()
-        phi = integrate_priorities(s["phi"], reference, pulled, sends, listens, cfg)
-        # Delivered objects' priorities were zeroed when they were delivered and stay 0 here:
-        # nobody is pulled towards them and every broadcast value of theirs is 0.
-        return phi, select_objects(phi, s["delivered"]), sends, listens
-
     def _output(self, s: TensorDict, with_reward: bool) -> TensorDict:
-        cfg, b = self.cfg, self.num_envs
+        cfg, b, n = self.cfg, self.num_envs, self.cfg.n_robots
         all_delivered = s["delivered"].all(-1, keepdim=True)  # [B, 1]
         truncated = (s["steps"] >= cfg.horizon).unsqueeze(-1) & ~all_delivered
-        observation = observe(
-            s["robot_pos"],
-            s["object_pos"],
-            s["object_vel"],
-            self.goals,
-            s["phi"],
-            s["object_index"],
-            s["object_valid"],
-            cfg,
-        )
+        done = all_delivered | truncated
         agents = TensorDict(
-            observation=observation,
+            observation=self._observe(s.to_dict(), self.goals, cfg),
             position=s["robot_pos"],
             phi=s["phi"],
             selection=s["selection"].unsqueeze(-1),
             sends=s["sends"].unsqueeze(-1),
             listens=s["listens"].unsqueeze(-1),
             stuck_time=s["stuck_time"].unsqueeze(-1),
-            batch_size=[b, cfg.n_robots],
+            done=done.unsqueeze(1).expand(b, n, 1),  # [B, N, 1]
+            terminated=all_delivered.unsqueeze(1).expand(b, n, 1),
+            batch_size=[b, n],
             device=self.device,
         )
         if with_reward:
             reward = s["r1"] + cfg.motion_weight * s["r2"]
-            agents.set("reward", reward[:, None, None].expand(-1, cfg.n_robots, 1))
+            agents.set("reward", reward[:, None, None].expand(-1, n, 1))
         return TensorDict(
             agents=agents,
             objects=TensorDict(
@@ -653,7 +872,7 @@ class TransportEnv(EnvBase):
                 batch_size=[b],
                 device=self.device,
             ),
-            done=all_delivered | truncated,
+            done=done,
             terminated=all_delivered,
             truncated=truncated,
             batch_size=[b],

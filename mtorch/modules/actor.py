@@ -23,21 +23,15 @@ Q_VALUE = ("agents", "state_action_value")
 
 
 class ObservationScale(nn.Module):
-    """Fixed affine scaling of o_i so that positions (0..10 m) and velocities (0..0.25 m/s)
-    enter the network at comparable sizes; a constant, not learned, so checkpoints are portable."""
+    """Fixed affine scaling ``(o − shift) · scale`` of o_i, the env's one definition
+    (:func:`mtorch.envs.transport.observation_scaling`); buffers, not learned, so checkpoints
+    are portable."""
 
     def __init__(self, cfg: TransportConfig) -> None:
         super().__init__()
-        from mtorch.envs.transport import observation_layout
+        from mtorch.envs.transport import observation_scaling
 
-        scale = torch.ones(cfg.obs_dim)
-        shift = torch.zeros(cfg.obs_dim)
-        layout = observation_layout(cfg)
-        span = cfg.arena_high - cfg.arena_low
-        shift[layout["own_position"]] = (cfg.arena_low + cfg.arena_high) / 2
-        for name in ("own_position", "robot_position", "object_position", "goal_position"):
-            scale[layout[name]] = 2.0 / span
-        scale[layout["object_velocity"]] = 1.0 / max(cfg.object_speed, 1e-6)
+        shift, scale = observation_scaling(cfg)
         self.register_buffer("shift", shift)
         self.register_buffer("scale", scale)
 
