@@ -17,7 +17,7 @@ from mtorch.eval import evaluate, evaluate_cell, run_trials, summarize
 from mtorch.modules import make_policy
 from mtorch.modules.scripted import NearestPolicy
 
-COLUMNS = ["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
+COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a"]
 EASY = TransportConfig(n_robots=3, n_objects=2, heavy_prob=0.0, horizon=120)
 """Two light objects and three robots: One delivers both well inside the horizon."""
 

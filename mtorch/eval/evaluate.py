@@ -1,38 +1,75 @@
 """Evaluation protocol of SPEC §4: trials of a method in a cell, and the grids of cells.
 
-A cell's trials run as one batched environment (``num_envs = trials``) seeded with the same seed for
-every method, so every method faces the same initial states.
+A cell's trials start from the initial states that an env of ``trials`` scenarios seeded with
+``cfg.seed`` draws, the same for every method. :func:`evaluate` runs them batched: one env holds
+every cell of one method that shares (N, M) — P only changes the draw of the masses — for every
+training seed, as blocks of ``trials`` scenarios, each block starting from its cell's draw and
+acted on by its seed's policy (:class:`BlockPolicy`). The rows equal those of one env per cell
+and seed (tested), at a fraction of the cost: a step of 100 scenarios is mostly fixed overhead.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import hashlib
 import math
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from mtorch.config import EvalConfig, MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv, advance
-from mtorch.modules import checkpoint_path, make_policy
-from mtorch.modules.actor import require_checkpoint
+from mtorch.modules import check_method, checkpoint_path, make_policy, read_checkpoint
 
-COLUMNS = ["grid", "N", "M", "P", "method", "seed", "trials", "SR", "TT", "t_a"]
+COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a"]
+EXPLORATION = {"mean": ExplorationType.DETERMINISTIC, "sample": ExplorationType.RANDOM}
+"""torchrl's exploration type for each ``EvalConfig.action``."""
+SCRIPTED_ACTION = "scripted"
+"""The ``action`` column of a scripted method's rows: it acts by its rule, mean and sample alike."""
+
+
+MIN_BATCH = 16
+"""``run_trials(shrink=True)`` never shrinks the batch below this many trials (tiny matrix
+products may take another, not bit-identical, kernel)."""
+CLOCKS = ("stuck_time", "steps")
+"""Entries of the env state that count time and never feed back into the rest of the state."""
+FIXED_EVERY = 8
+"""``run_trials(stop_fixed=True)`` compares two consecutive steps once every this many."""
 
 
 @torch.no_grad()
-def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, torch.Tensor]:
+def run_trials(
+    env: TransportEnv,
+    policy: TensorDictModuleBase,
+    shrink: bool = False,
+    stop_fixed: bool = False,
+) -> dict[str, torch.Tensor]:
     """Roll ``policy`` from a fresh reset until every trial is done or the horizon is reached.
 
     Returns per trial ([num_envs] each): ``success`` (bool), ``completion_time`` (s, NaN where
     not every object was delivered), ``parallel_time`` (s during which two or more objects
     moved at once, up to completion) and the episode's returns ``r1`` and ``r2`` (SPEC §2).
+
+    Both options need a :class:`BlockPolicy` (its ``droppable`` rows, those whose policy draws
+    nothing, and ``keep``) and leave the results bit for bit the same. With ``shrink``, done
+    droppable trials leave the batch: whenever at most half of it would stay (and at least
+    ``MIN_BATCH`` trials), the env is rebuilt on the state of the rows that stay and
+    ``policy.keep(rows)`` is told, so the cost follows the trials still running. With
+    ``stop_fixed``, a droppable trial whose env state but for its clocks, and whose policy
+    inputs and memory, are bit for bit those of one step before is at a fixed point: nothing
+    will move again, so it fails, and it is done at once (it would add zero to its times and
+    returns).
     """
     period = env.cfg.period
     td = env.reset()
@@ -41,19 +78,39 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
     completion = torch.full((env.num_envs,), math.nan, device=env.device)
     parallel = torch.zeros(env.num_envs, device=env.device)
     returns = torch.zeros(2, env.num_envs, device=env.device)
+    rows = torch.arange(env.num_envs, device=env.device)  # the trial in each row of the batch
+    earlier = None  # with stop_fixed: what the future depends on, one step before
+    if shrink or stop_fixed:
+        droppable = policy.droppable(env.device)
     for step in range(env.cfg.horizon):
         td = env.step(policy(td))
         after = td.get("next")
-        parallel += ((after.get(("info", "n_moving")).squeeze(-1) >= 2) & ~finished) * period
+        was_finished = finished[rows]
+        moving = (after.get(("info", "n_moving")).squeeze(-1) >= 2) & ~was_finished
+        parallel[rows] += moving * period
         rewards = torch.stack([after.get(("info", "r1")), after.get(("info", "r2"))])[..., 0]
-        returns += rewards * ~finished
-        delivered_now = after.get("terminated").squeeze(-1) & ~finished
-        completion = torch.where(delivered_now, (step + 1) * period, completion)
-        success |= delivered_now
-        finished |= after.get("done").squeeze(-1)
+        returns[:, rows] += rewards * ~was_finished
+        delivered_now = after.get("terminated").squeeze(-1) & ~was_finished
+        completion[rows] = torch.where(delivered_now, (step + 1) * period, completion[rows])
+        success[rows] |= delivered_now
+        finished[rows] |= after.get("done").squeeze(-1)
         if finished.all():
             break
         td = advance(env, td)
+        if stop_fixed and step % FIXED_EVERY <= 1:
+            now = _closed_state(env, td, policy)
+            if earlier is not None:
+                finished[rows] |= _same_rows(now, earlier) & droppable
+                if finished.all():
+                    break
+            earlier = now if step % FIXED_EVERY == 0 else None
+        if shrink:
+            stay = ~finished[rows] | ~droppable
+            if MIN_BATCH <= stay.sum() <= len(rows) // 2:
+                env, td = _keep_running(env, td, stay)
+                policy.keep(stay)
+                rows, droppable = rows[stay], droppable[stay]
+                earlier = None if earlier is None else earlier[stay]
     return {
         "success": success,
         "completion_time": completion,
@@ -61,6 +118,35 @@ def run_trials(env: TransportEnv, policy: TensorDictModuleBase) -> dict[str, tor
         "r1": returns[0],
         "r2": returns[1],
     }
+
+
+def _closed_state(
+    env: TransportEnv, td: TensorDictBase, policy: TensorDictModuleBase
+) -> TensorDictBase:
+    """Everything the rest of a rollout depends on, per trial: the env state but its clocks,
+    and the entries of the next step's input ``td`` that the policy reads or writes."""
+    state = env.snapshot()["state"].exclude(*CLOCKS)
+    keys = [k for k in dict.fromkeys([*policy.in_keys, *policy.out_keys]) if k in td.keys(True)]
+    return state.update(td.select(*keys).clone().flatten_keys("/"))
+
+
+def _same_rows(a: TensorDictBase, b: TensorDictBase) -> torch.Tensor:
+    """[batch] bool: every entry of ``a`` and ``b`` equal in that row."""
+    same = torch.ones(a.batch_size, dtype=torch.bool, device=a.device)
+    for key, value in a.items(True, True):
+        same &= (value == b.get(key)).reshape(len(same), -1).all(-1)
+    return same
+
+
+def _keep_running(
+    env: TransportEnv, td: TensorDictBase, running: torch.Tensor
+) -> tuple[TransportEnv, TensorDictBase]:
+    """An env that continues the ``running`` scenarios of ``env`` exactly (bool [batch]), and
+    their rows of the next step's input ``td`` (policy memory included)."""
+    snapshot = env.snapshot()
+    kept = TransportEnv(env.cfg, num_envs=int(running.sum()), device=env.device)
+    kept.restore({"state": snapshot["state"][running], "rng": snapshot["rng"]})
+    return kept, td[running]
 
 
 def summarize(trials: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -100,33 +186,247 @@ def cell_trials(
     return run_trials(env, policy)
 
 
+# --------------------------------------------------------------------------------------------
+# Batched evaluation of the grids
+# --------------------------------------------------------------------------------------------
+
+
+class BlockPolicy(TensorDictModuleBase):
+    """Policy ``policies[b]`` acts in scenarios [b·T, (b+1)·T) of a batch of len(policies)·T.
+
+    Consecutive blocks of one policy object act in one call (a policy that draws nothing acts
+    on each scenario alone, whatever the batch). ``streams[b]``, when given, is the RNG stream
+    that block ``b``'s sampled actions draw from (:class:`RNGStream`); such blocks act one by
+    one, so a block's draws do not depend on the others. Rows of blocks that draw nothing (no
+    stream, no ``generator``) may leave the batch: :meth:`droppable` and :meth:`keep`.
+    """
+
+    def __init__(
+        self,
+        policies: list[TensorDictModuleBase],
+        trials: int,
+        streams: list[RNGStream | None] | None = None,
+    ) -> None:
+        super().__init__()
+        streams = streams or [None] * len(policies)
+        self.runs: list[tuple[slice, TensorDictModuleBase, RNGStream | None]] = []
+        for b, (policy, stream) in enumerate(zip(policies, streams, strict=True)):
+            last = self.runs[-1] if self.runs else None
+            if last is not None and last[1] is policy and stream is None and last[2] is None:
+                self.runs[-1] = (slice(last[0].start, (b + 1) * trials), policy, None)
+            else:
+                self.runs.append((slice(b * trials, (b + 1) * trials), policy, stream))
+        self.blocks = torch.nn.ModuleList(dict.fromkeys(policies))  # each module once
+        self.in_keys = sorted({k for p in policies for k in p.in_keys}, key=str)
+        self.out_keys = sorted({k for p in policies for k in p.out_keys}, key=str)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if len(self.runs) == 1 and self.runs[0][2] is None:
+            return self.runs[0][1](td)
+        parts = []
+        for index, policy, stream in self.runs:
+            with stream if stream is not None else contextlib.nullcontext():
+                parts.append(policy(td[index]))
+        for key in self.out_keys:  # the action, and each policy's memory and intermediates
+            values = [part.get(key, None) for part in parts]
+            shapes = {value.shape[1:] for value in values if value is not None}
+            if len(shapes) != 1:  # only another architecture's intermediates differ in shape
+                continue
+            like = next(value for value in values if value is not None)
+            values = [  # zeros in the rows of policies that do not write this key
+                like.new_zeros((len(part), *like.shape[1:])) if value is None else value
+                for part, value in zip(parts, values, strict=True)
+            ]
+            td.set(key, torch.cat(values))
+        return td
+
+    @staticmethod
+    def _draws(policy: TensorDictModuleBase, stream: RNGStream | None) -> bool:
+        return stream is not None or getattr(policy, "generator", None) is not None
+
+    def droppable(self, device: torch.device | str = "cpu") -> torch.Tensor:
+        """[batch] bool: rows whose policy draws nothing, so they may leave the batch (the
+        sequence of a policy's draws would change with its number of rows)."""
+        flags = [
+            torch.full((index.stop - index.start,), not self._draws(policy, stream))
+            for index, policy, stream in self.runs
+        ]
+        return torch.cat(flags).to(device)
+
+    def keep(self, rows: torch.Tensor) -> None:
+        """Only the ``rows`` (bool, [batch]) of the batch remain, in order."""
+        runs, start = [], 0
+        for index, policy, stream in self.runs:
+            count = int(rows[index].sum())
+            if count:
+                runs.append((slice(start, start + count), policy, stream))
+                start += count
+        self.runs = runs
+
+
+class RNGStream:
+    """A private stream of torch's global RNG on ``device`` (which torch.distributions draw
+    from): inside ``with stream:`` the global generator continues this stream; outside it
+    continues its own."""
+
+    def __init__(self, seed: int, device: str | torch.device = "cpu") -> None:
+        self.device = torch.device(device)
+        self.state = torch.Generator(device=self.device).manual_seed(seed).get_state()
+
+    def _get(self) -> torch.Tensor:
+        if self.device.type == "cuda":
+            return torch.cuda.get_rng_state(self.device)
+        return torch.get_rng_state()
+
+    def _set(self, state: torch.Tensor) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.set_rng_state(state, self.device)
+        else:
+            torch.set_rng_state(state)
+
+    def __enter__(self) -> RNGStream:
+        self._outer = self._get()
+        self._set(self.state)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.state = self._get()
+        self._set(self._outer)
+
+
+def stream_seed(*parts) -> int:
+    """A seed from ``parts`` (ints, floats, None) that is the same in every process."""
+    return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little") >> 1
+
+
+@dataclass(frozen=True)
+class Batch:
+    """One batched rollout at (``n``, ``m``): the methods ``names``, which act in the same env
+    variant, each over the P values ``probs`` and its training seeds (``seeds[i]``; (None,) for
+    a scripted method). Its blocks of ``trials`` scenarios run in the order of :attr:`blocks`."""
+
+    names: tuple[str, ...]
+    n: int
+    m: int
+    probs: tuple[float, ...]
+    seeds: tuple[tuple[int | None, ...], ...]
+
+    @property
+    def blocks(self) -> list[tuple[str, int | None, float]]:
+        """(method, training seed, P) of each block, in order."""
+        return [
+            (name, seed, p)
+            for name, seeds in zip(self.names, self.seeds, strict=True)
+            for seed in seeds
+            for p in self.probs
+        ]
+
+    def cost(self, trials: int) -> float:
+        """Rough relative run time: a fixed cost per step, plus one growing with the batch."""
+        return 1.0 + len(self.blocks) * trials * self.n * self.m / 5_000
+
+
+def plan(cfg: EvalConfig, seeds: dict[str, list[int | None]]) -> list[Batch]:
+    """The batches that cover every (cell, method, seed) of ``cfg``: one per (N, M) and env
+    variant (methods whose ``env_config`` is the same share one), over the distinct P values of
+    every grid's cells at that (N, M), in order of appearance."""
+    probs: dict[tuple[int, int], list[float]] = {}
+    for grid in cfg.grids.values():
+        for n, m, p in grid.cells():
+            if p not in probs.setdefault((n, m), []):
+                probs[(n, m)].append(p)
+    variants: list[tuple[TransportConfig, list[str]]] = []
+    for name in dict.fromkeys(cfg.methods):
+        variant = cfg.method_defs[name].env_config(cfg.env)
+        group = next((names for v, names in variants if v == variant), None)
+        if group is None:
+            variants.append((variant, [name]))
+        else:
+            group.append(name)
+    return [
+        Batch(tuple(names), n, m, tuple(ps), tuple(tuple(seeds[name]) for name in names))
+        for (n, m), ps in probs.items()
+        for _, names in variants
+    ]
+
+
+def find_checkpoints(cfg: EvalConfig) -> dict[str, list[int | None]]:
+    """The training seeds evaluated for each method: ``[None]`` for a scripted one; for a
+    learned one, those of ``cfg.train_seeds`` whose checkpoint exists (printed, with the
+    missing ones). Every found checkpoint is read (``weights_only=True``) and checked against
+    its method and the env's observation layout before any work; a method with no checkpoint
+    at all is a FileNotFoundError naming the files looked for."""
+    from mtorch.modules.actor import check_signature
+
+    seeds: dict[str, list[int | None]] = {}
+    for name in dict.fromkeys(cfg.methods):
+        method = cfg.method_defs[name]
+        if method.policy != "learned":
+            seeds[name] = [None]
+            continue
+        paths = {s: checkpoint_path(cfg.checkpoint_dir, name, s) for s in cfg.train_seeds}
+        found = [s for s, path in paths.items() if path.is_file()]
+        missing = [str(path) for path in paths.values() if not path.is_file()]
+        if not found:
+            raise FileNotFoundError(
+                f"{name}: no actor checkpoint for train_seeds={list(cfg.train_seeds)} in "
+                f"{cfg.checkpoint_dir}; looked for {', '.join(missing)}. Train them with "
+                "mtorch-train, or point checkpoint_dir=... at a folder of runs"
+            )
+        for s in found:
+            saved = read_checkpoint(paths[s])
+            check_method(saved, name, method, paths[s], cfg.allow_method_mismatch, cfg.method_defs)
+            check_signature(saved.get("signature", {}), method.env_config(cfg.env), paths[s])
+        note = f"; missing: {', '.join(missing)}" if missing else ""
+        print(f"{name}: evaluating training seeds {found} from {cfg.checkpoint_dir}{note}")
+        seeds[name] = found
+    return seeds
+
+
 def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFrame:
     """Every method of ``cfg.methods`` in every cell of every grid; one row per cell x method x
-    training seed (scripted methods have no seed), computed by ``cfg.jobs`` processes. Writes the
-    tables into ``output_dir``."""
-    jobs = [
-        (grid, cell, name, seed)
-        for grid, spec in cfg.grids.items()
-        for cell in spec.cells()
-        for name in cfg.methods
-        for seed in (cfg.train_seeds if cfg.method_defs[name].policy == "learned" else [None])
-    ]
-    for name in cfg.methods:  # a missing checkpoint fails before any work
-        if cfg.method_defs[name].policy == "learned":
-            for seed in cfg.train_seeds:
-                require_checkpoint(checkpoint_path(cfg.checkpoint_dir, name, seed))
-    run = functools.partial(_evaluate_job, cfg)
-    progress = functools.partial(tqdm, total=len(jobs), desc="eval", unit="cell", leave=False)
-    if cfg.jobs > 1 and len(jobs) > 1:
+    training seed (scripted methods have no seed), in that order, computed as the batches of
+    :func:`plan` by ``cfg.jobs`` processes. Writes the tables into ``output_dir``."""
+    seeds = find_checkpoints(cfg)  # a missing or mismatched checkpoint fails before any work
+    batches = sorted(plan(cfg, seeds), key=lambda b: -b.cost(cfg.trials))  # longest first
+    run = functools.partial(_run_batch, cfg)
+    progress = functools.partial(tqdm, total=len(batches), desc="eval", unit="batch", leave=False)
+    trials: dict[tuple, dict[str, np.ndarray]] = {}
+    if cfg.jobs > 1 and len(batches) > 1:
         context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
+        workers = min(cfg.jobs, len(batches))
         with ProcessPoolExecutor(
-            cfg.jobs, mp_context=context, initializer=torch.set_num_threads, initargs=(cfg.threads,)
+            workers, mp_context=context, initializer=torch.set_num_threads, initargs=(cfg.threads,)
         ) as pool:
-            rows = list(progress(pool.map(run, jobs)))
+            for done in progress(as_completed([pool.submit(run, b) for b in batches])):
+                trials.update(done.result())
     else:
+        threads = torch.get_num_threads()
         torch.set_num_threads(cfg.threads)
-        rows = [run(job) for job in progress(jobs)]
-    per_trial = [row.pop("per_trial") for row in rows]
+        try:
+            for batch in progress(batches):
+                trials.update(run(batch))
+        finally:
+            torch.set_num_threads(threads)
+
+    rows, per_trial = [], []
+    for grid, spec in cfg.grids.items():
+        for n, m, p in spec.cells():
+            for name in cfg.methods:
+                learned = cfg.method_defs[name].policy == "learned"
+                for seed in seeds[name]:
+                    cell = {
+                        k: torch.from_numpy(v) for k, v in trials[(name, n, m, p, seed)].items()
+                    }
+                    key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": seed}
+                    action = cfg.action if learned else SCRIPTED_ACTION
+                    rows.append({**key, "action": action, "trials": cfg.trials, **summarize(cell)})
+                    if cfg.per_trial:
+                        table = pd.DataFrame({k: v.numpy() for k, v in cell.items()})
+                        table.insert(0, "trial", range(cfg.trials))
+                        per_trial.append(
+                            table.assign(**key, action=action)[[*key, "action", *table.columns]]
+                        )
     results = pd.DataFrame(rows, columns=COLUMNS).astype({"seed": "Int64"})
     if output_dir is not None:
         from mtorch.eval.tables import write_results, write_trials
@@ -137,26 +437,51 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
     return results
 
 
-def _evaluate_job(cfg: EvalConfig, job: tuple) -> dict:
-    """One row of the results: a method (and training seed) in one cell."""
-    grid, (n, m, p), name, train_seed = job
-    method = cfg.method_defs[name]
-    env_cfg = dataclasses.replace(cfg.env, n_robots=n, n_objects=m, heavy_prob=p)
-    generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
-    policy = make_policy(
-        name,
-        method,
-        method.env_config(env_cfg),
-        generator=generator,
-        checkpoint_dir=cfg.checkpoint_dir,
-        train_seed=train_seed,
-        device=cfg.device,
-    )
-    trials = cell_trials(env_cfg, method, cfg.trials, cfg.seed, policy, cfg.device)
-    key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": train_seed}
-    per_trial = None
-    if cfg.per_trial:
-        per_trial = pd.DataFrame({k: v.cpu().numpy() for k, v in trials.items()})
-        per_trial.insert(0, "trial", range(cfg.trials))
-        per_trial = per_trial.assign(**key)[[*key, *per_trial.columns]]
-    return {**key, "trials": cfg.trials, **summarize(trials), "per_trial": per_trial}
+def _run_batch(cfg: EvalConfig, batch: Batch) -> dict[tuple, dict[str, np.ndarray]]:
+    """``run_trials`` of one batch; per (method, N, M, P, training seed), each trial's outcome."""
+    methods = {name: cfg.method_defs[name] for name in batch.names}
+    base = dataclasses.replace(cfg.env, n_robots=batch.n, n_objects=batch.m)
+    cells = {p: dataclasses.replace(base, heavy_prob=p) for p in batch.probs}
+    policies, streams, reusable = [], [], {}
+    for name, seed, p in batch.blocks:
+        method = methods[name]
+        if (name, seed) in reusable:  # a policy that draws nothing serves every P of its seed
+            policy = reusable[(name, seed)]
+        else:  # as a cell of its own would build it: One's draws from a generator of cfg.seed
+            policy = make_policy(
+                name,
+                method,
+                method.env_config(cells[p]),
+                generator=torch.Generator(device=cfg.device).manual_seed(cfg.seed),
+                checkpoint_dir=cfg.checkpoint_dir,
+                train_seed=seed,
+                device=cfg.device,
+                allow_method_mismatch=cfg.allow_method_mismatch,
+            )
+            if getattr(policy, "generator", None) is None:
+                reusable[(name, seed)] = policy
+        policies.append(policy)
+        sampled = cfg.action == "sample" and method.policy == "learned"
+        key = stream_seed(cfg.seed, batch.n, batch.m, p, seed)
+        streams.append(RNGStream(key, cfg.device) if sampled else None)
+    policy = BlockPolicy(policies, cfg.trials, streams)
+
+    variant = methods[batch.names[0]].env_config  # the same for every method of the batch
+    initial = {}  # the initial states of each P's cell, drawn exactly as an env of its own does
+    for p, cell in cells.items():
+        drawn = TransportEnv(variant(cell), num_envs=cfg.trials, device=cfg.device, seed=cfg.seed)
+        drawn.reset()
+        initial[p] = drawn.snapshot()["state"]
+    num_envs = len(batch.blocks) * cfg.trials
+    env = TransportEnv(variant(base), num_envs=num_envs, device=cfg.device, seed=cfg.seed)
+    state = torch.cat([initial[p] for _, _, p in batch.blocks])
+    env.restore({"state": state, "rng": env.rng.get_state()})
+    with set_exploration_type(EXPLORATION[cfg.action]), torch.inference_mode():
+        result = run_trials(env, policy, shrink=True, stop_fixed=True)
+    out = {}
+    for b, (name, seed, p) in enumerate(batch.blocks):
+        index = slice(b * cfg.trials, (b + 1) * cfg.trials)
+        out[(name, batch.n, batch.m, p, seed)] = {
+            k: v[index].cpu().numpy() for k, v in result.items()
+        }
+    return out

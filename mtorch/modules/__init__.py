@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import torch
@@ -10,6 +11,9 @@ from tensordict.nn import TensorDictModuleBase
 from mtorch.config import REFERENCE_CHECKPOINTS, MethodConfig
 from mtorch.envs import TransportConfig
 from mtorch.modules.scripted import SCRIPTED
+
+VARIANT_FLAGS = ("global_comm", "observe_priorities", "priority_dynamics")
+"""The MethodConfig fields that make a learned method what it is (SPEC §3)."""
 
 
 def make_policy(
@@ -20,8 +24,14 @@ def make_policy(
     checkpoint_dir: str = REFERENCE_CHECKPOINTS,
     train_seed: int | None = None,
     device: str = "cpu",
+    allow_method_mismatch: bool = False,
 ) -> TensorDictModuleBase:
-    """The policy that acts for ``method`` in an env configured by ``env_cfg``."""
+    """The policy that acts for ``method`` in an env configured by ``env_cfg``.
+
+    A learned method loads its actor from ``checkpoint_path(checkpoint_dir, name, train_seed)``
+    after :func:`read_checkpoint` and :func:`check_method` accepted the file (a ValueError when
+    it was trained as another method, unless ``allow_method_mismatch``).
+    """
     if method.policy == "nearest_one":
         return SCRIPTED["nearest_one"](method.stuck_threshold, generator=generator)
     if method.policy in SCRIPTED and SCRIPTED[method.policy].action_mode == "priority":
@@ -30,12 +40,101 @@ def make_policy(
         return SCRIPTED[method.policy](generator=generator)
     from mtorch.modules.actor import load_actor
 
-    return load_actor(checkpoint_path(checkpoint_dir, name, train_seed), env_cfg, device=device)
+    path = checkpoint_path(checkpoint_dir, name, train_seed)
+    check_method(read_checkpoint(path), name, method, path, allow_method_mismatch)
+    return load_actor(path, env_cfg, device=device)
 
 
 def checkpoint_path(checkpoint_dir: str | Path, name: str, train_seed: int | None) -> Path:
-    """The actor of ``name`` trained with ``train_seed``: a published ``<dir>/<name>/seed<k>.pt``,
-    or the selected actor of a training run dir, ``<dir>/<name>/seed<k>/checkpoints/best.pt``."""
+    """The actor of ``name`` trained with ``train_seed``, the first that exists of: a published
+    ``<dir>/<name>/seed<k>.pt``; the selected actor of a training run dir,
+    ``<dir>/<name>/seed<k>/checkpoints/best.pt``; or that of the one run dir under an algorithm's
+    folder, ``<dir>/<name>/<algo>/seed<k>/checkpoints/best.pt``. When none exists, the published
+    path (which error messages name). Several algorithms' runs of one seed are an error."""
     published = Path(checkpoint_dir) / name / f"seed{train_seed}.pt"
     run = Path(checkpoint_dir) / name / f"seed{train_seed}" / "checkpoints" / "best.pt"
-    return run if not published.is_file() and run.is_file() else published
+    if published.is_file():
+        return published
+    if run.is_file():
+        return run
+    by_algo = sorted(Path(checkpoint_dir, name).glob(f"*/seed{train_seed}/checkpoints/best.pt"))
+    if len(by_algo) > 1:
+        found = ", ".join(str(p) for p in by_algo)
+        raise ValueError(
+            f"{name} seed {train_seed}: runs of several algorithms in {checkpoint_dir}/{name} "
+            f"({found}); point checkpoint_dir at a folder that holds one"
+        )
+    return by_algo[0] if by_algo else published
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """The actor checkpoint at ``path``, read with ``torch.load(weights_only=True)``: tensors and
+    plain data only, so a shared file cannot run code. Every failure names the path."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no actor checkpoint at {path}: train it with mtorch-train, "
+            "or point checkpoint_dir=... at a run's checkpoints"
+        )
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        raise ValueError(
+            f"checkpoint {path} holds objects other than tensors and plain data, which "
+            f"torch.load(weights_only=True) refuses (they could run code): {error}"
+        ) from error
+    except (EOFError, OSError, RuntimeError) as error:
+        raise ValueError(
+            f"checkpoint {path} is unreadable (truncated or corrupt?): {error}"
+        ) from error
+    if not isinstance(saved, dict) or "actor" not in saved:
+        keys = sorted(saved) if isinstance(saved, dict) else type(saved).__name__
+        raise ValueError(f"{path} is not an actor checkpoint (it holds {keys})")
+    return saved
+
+
+def stored_method(saved: dict) -> dict | None:
+    """The variant flags the checkpoint's actor was trained with, or None when it stores none."""
+    method = (saved.get("config") or {}).get("method")
+    if not isinstance(method, dict) or not all(flag in method for flag in VARIANT_FLAGS):
+        return None
+    return {flag: method[flag] for flag in VARIANT_FLAGS}
+
+
+def check_method(
+    saved: dict,
+    name: str,
+    method: MethodConfig,
+    path: str | Path,
+    allow_mismatch: bool = False,
+    known: dict[str, MethodConfig] | None = None,
+) -> None:
+    """Refuse an actor trained as another method than ``method`` (evaluated as ``name``): its
+    stored variant flags (``config.method``) must equal the method's. ``known`` method
+    definitions, when given, let the message say which method the checkpoint is. With
+    ``allow_mismatch`` nothing is refused."""
+    if allow_mismatch:
+        return
+    flags = stored_method(saved)
+    if flags is None:
+        raise ValueError(
+            f"checkpoint {path} does not store the method it was trained as, so it cannot be "
+            f"checked against {name!r}; pass allow_method_mismatch=true to evaluate it anyway"
+        )
+    expected = {flag: getattr(method, flag) for flag in VARIANT_FLAGS}
+    if flags == expected:
+        return
+    diff = ", ".join(
+        f"{k}={flags[k]} (not {expected[k]})" for k in VARIANT_FLAGS if flags[k] != expected[k]
+    )
+    trained_as = [
+        other
+        for other, definition in (known or {}).items()
+        if definition.policy == "learned"
+        and all(getattr(definition, flag) == flags[flag] for flag in VARIANT_FLAGS)
+    ]
+    alias = f", as {' / '.join(map(repr, trained_as))} is" if trained_as else ""
+    raise ValueError(
+        f"checkpoint {path} was trained with {diff}{alias}, but is evaluated as {name!r}; "
+        "evaluate it under its own method, or pass allow_method_mismatch=true"
+    )
