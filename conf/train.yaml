@@ -7,11 +7,16 @@ defaults:
   - method: ours
   - algo: maddpg
   - override hydra/help: train
+  - override hydra/job_logging: stdout
   - _self_
 
+# One folder per algorithm, method and seed, so runs of different recipes never mix;
+# mtorch-eval checkpoint_dir=outputs/train/<algo> reads them. Hydra writes nothing into it
+# (train() writes config.yaml once the config is valid) and logs to the console only.
 hydra:
   run:
-    dir: outputs/train/${hydra:runtime.choices.method}/seed${seed}
+    dir: outputs/train/${hydra:runtime.choices.algo}/${hydra:runtime.choices.method}/seed${seed}
   sweep:
     dir: outputs/train
-    subdir: ${hydra:runtime.choices.method}/seed${seed}
+    subdir: ${hydra:runtime.choices.algo}/${hydra:runtime.choices.method}/seed${seed}
+  output_subdir: null

@@ -17,7 +17,7 @@ import shutil
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,11 +82,27 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
 
     start = time.perf_counter()
     runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
+    _say(
+        f"[1/3] training {len(runs)} runs (algo={cfg.algo}), {cfg.jobs} at a time, logs in "
+        f"{output_dir / 'train'}/<method>/seed<k>/stdout.log"
+    )
+    outcomes: dict[tuple[str, int], tuple[bool, Path]] = {}
     with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
-        outcomes = list(pool.map(lambda run: _train(cfg, output_dir / "train", *run), runs))
-    failed = [log for ok, log in outcomes if not ok]
-    incomplete = {method for (method, _), (ok, _) in zip(runs, outcomes) if not ok}
+        futures = {pool.submit(_train, cfg, output_dir / "train", *run): run for run in runs}
+        for future in as_completed(futures):
+            (method, seed), outcome = futures[future], future.result()
+            outcomes[(method, seed)] = outcome
+            elapsed = time.perf_counter() - start
+            left = elapsed / len(outcomes) * (len(runs) - len(outcomes))
+            _say(
+                f"      {len(outcomes)}/{len(runs)} runs done ({method} seed {seed}: "
+                f"{'ok' if outcome[0] else 'FAILED'}), elapsed {_minutes(elapsed)}, "
+                f"about {_minutes(left)} left"
+            )
+    failed = [log for ok, log in outcomes.values() if not ok]
+    incomplete = {method for (method, _), (ok, _) in outcomes.items() if not ok}
     timing["train_s"] = trained_before + time.perf_counter() - start
+    _say(f"[2/3] evaluating on the grids, into {output_dir / 'eval'}")
 
     start = time.perf_counter()
     # learned methods are evaluated when every seed trained; the others are listed as failed
@@ -112,7 +128,9 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
 
     start = time.perf_counter()
     if eval_ok:
+        _say(f"[3/3] writing the report ({_minutes(timing['eval_s'])} of evaluation)")
         _report(cfg, output_dir)
+        _say(f"report: {output_dir / 'report'}")
     timing["report_s"] = time.perf_counter() - start
 
     summary = {"timing": timing, "failed": [str(p) for p in failed]}
@@ -120,6 +138,14 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     if cfg.publish and eval_ok and not failed:
         publish(output_dir, Path(cfg.publish), runs)
     return summary
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)
+
+
+def _minutes(seconds: float) -> str:
+    return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
 
 
 def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
@@ -133,9 +159,7 @@ def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
     for method, seed in runs:
         run = output_dir / "train" / method / f"seed{seed}"
         copies[run / "checkpoints" / "best.pt"] = dest / "checkpoints" / method / f"seed{seed}.pt"
-        copies[run / ".hydra" / "config.yaml"] = (
-            dest / "configs" / "train" / method / f"seed{seed}.yaml"
-        )
+        copies[run / "config.yaml"] = dest / "configs" / "train" / method / f"seed{seed}.yaml"
     for source, target in copies.items():
         if source.is_file():
             atomic_write(target, lambda tmp, source=source: shutil.copyfile(source, tmp))

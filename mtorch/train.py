@@ -38,7 +38,7 @@ from mtorch.algos.es import EvolutionStrategies
 from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate_cell
-from mtorch.io import atomic_write, atomic_write_text
+from mtorch.io import atomic_write, atomic_write_text, crash_point
 from mtorch.modules.actor import observation_signature
 
 register_configs()
@@ -136,6 +136,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     while not learner.done():
         frames_before = learner.frames
         metrics.update(learner.step())
+        crash_point("iteration")
         counters["iterations"] += 1
         frames = learner.frames
         elapsed = counters["wall_time"] + time.perf_counter() - clock
@@ -212,6 +213,7 @@ def _evolve(learner, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters
         if spent():
             break
         rolled = es.step()
+        crash_point("es.iteration")
         counters["es_iterations"] = es.iteration
         counters["es_frames"] = counters.get("es_frames", 0) + int(rolled.pop("es/frames"))
         frames = learner.frames + counters["es_frames"]
@@ -314,6 +316,7 @@ def save_checkpoint(ckpt_dir: Path, cfg: TrainConfig, env, learner, counters: di
         buffer = f"buffer-{learner.frames}"
         shutil.rmtree(ckpt_dir / buffer, ignore_errors=True)
         learner.dump(ckpt_dir / buffer)
+        crash_point("checkpoint.buffer")  # the new buffer is written, last.pt does not name it
     payload = {
         **actor_payload(learner.actor, learner.architecture, cfg, env.cfg),
         "algorithm": learner.state_dict(),
@@ -411,7 +414,15 @@ def main(cfg: DictConfig) -> float:
     """Train; return the held-out cost with failures counted, which a sweeper minimises."""
     from mtorch.search import objective  # the cost's formula: mtorch/search.py
 
-    metrics = train(to_typed(cfg, TrainConfig), Path(HydraConfig.get().runtime.output_dir))
+    output_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        typed = to_typed(cfg, TrainConfig)
+        print(f"mtorch-train: writing to {output_dir}")
+        metrics = train(typed, output_dir)
+    except BaseException:
+        if output_dir.is_dir() and not any(output_dir.iterdir()):
+            output_dir.rmdir()  # Hydra made it for a run that wrote nothing: leave no trace
+        raise
     cost = objective(metrics)
     print(" ".join(f"{k}={v:.4g}" for k, v in {**metrics, "eval/cost": cost}.items()))
     return cost

@@ -77,7 +77,7 @@ def test_metrics_are_finite_and_the_actor_loads_for_another_team(tmp_path):
     metrics = train(cfg, tmp_path)
     for key in ("train/loss_objective", "train/loss_critic", "train/entropy"):
         assert math.isfinite(metrics[key]), key
-    assert all(k.split("/")[0] in {"train", "eval", "best"} for k in metrics)
+    assert all(k.split("/")[0] in {"train", "eval", "best", "time"} for k in metrics)
     bigger = cfg.method.env_config(cfg.env, n_robots=5, n_objects=7)
     actor = load_actor(tmp_path / "checkpoints" / "best.pt", bigger)
     env = TransportEnv(bigger, num_envs=3, seed=0)

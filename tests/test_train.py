@@ -145,7 +145,9 @@ def test_different_seeds_train_differently(tmp_path):
 def test_multirun_makes_one_dir_per_seed(tmp_path):
     run_cli(["-m", "seed=0,1", f"hydra.sweep.dir={tmp_path}/sweep"], tmp_path)
     for seed in (0, 1):
-        assert (tmp_path / "sweep" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
+        assert (
+            tmp_path / "sweep" / "maddpg" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt"
+        ).is_file()
 
 
 @pytest.mark.parametrize("override", ["algo.batchsize=4", "+algo.unknown=1", "algo.gamma=abc"])
@@ -237,7 +239,9 @@ def test_sweep_through_a_launcher(tmp_path, launcher):
         tmp_path,
     )
     for seed in (0, 1):
-        assert (tmp_path / "sweep" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
+        assert (
+            tmp_path / "sweep" / "maddpg" / "ours" / f"seed{seed}" / "checkpoints" / "actor.pt"
+        ).is_file()
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (Path(CONF_DIR) / "algo").glob("*.yaml")))

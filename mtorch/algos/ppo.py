@@ -15,6 +15,8 @@ Each iteration, as in the algorithm box of Yu et al. (2022):
 
 from __future__ import annotations
 
+import time
+
 import torch
 from torchrl.collectors import Collector
 from torchrl.objectives import ValueEstimators
@@ -75,8 +77,18 @@ class PPO:
         )
         self.loss.make_value_estimator(ValueEstimators.GAE, gamma=algo.gamma, lmbda=algo.gae_lambda)
         self.optimiser = torch.optim.Adam(self.loss.parameters(), lr=algo.lr)
+        self.trained_keys = {
+            *self.actor.in_keys,
+            *self.value.in_keys,
+            env.action_key,
+            LOG_PROB,
+            VALUE,
+            "advantage",
+            "value_target",
+        }
         self.returns = EpisodeReturns(env.num_envs, device)
         self.frames = 0
+        self.timers = {"collect": 0.0, "update": 0.0}
         self.collector = None  # built by start(), after the env may have been restored
 
     def start(self) -> None:
@@ -98,7 +110,10 @@ class PPO:
     def step(self) -> dict[str, float]:
         """Collect one batch and run the PPO epochs on it. Returns ``train/…`` metrics."""
         algo = self.algo
+        tick = time.perf_counter()
         data = with_agent_done(next(self._batches), self.env)  # [num_envs, T]
+        self.timers["collect"] += time.perf_counter() - tick
+        tick = time.perf_counter()
         stats = self.returns.update(data)
         self.frames += data.numel()
         lr, entropy_coef = algo.schedule(self.frames)
@@ -112,7 +127,8 @@ class PPO:
                 params=self.loss.critic_network_params,
                 target_params=self.loss.target_critic_network_params,
             )
-        flat = data.reshape(-1)
+        # only what the loss reads: minibatch indexing then copies a few tensors, not the env's
+        flat = data.select(*self.trained_keys).reshape(-1)
         size = min(algo.minibatch_size, flat.numel())
         sums: dict[str, float] = {}
         steps = 0
@@ -131,9 +147,13 @@ class PPO:
                     sums[name] = sums.get(name, 0.0) + losses[name].mean().item()
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + grad_norm.item()
                 self.optimiser.step()
+        self.timers["update"] += time.perf_counter() - tick
         metrics = {f"train/{k}": v / max(steps, 1) for k, v in sums.items()}
         metrics.update({"train/lr": lr, "train/entropy_coef": entropy_coef, **stats})
         return metrics
+
+    def summary(self) -> dict[str, float]:
+        return {"time/collect_s": self.timers["collect"], "time/update_s": self.timers["update"]}
 
     def close(self) -> None:
         if self.collector is not None:
