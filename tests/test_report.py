@@ -467,6 +467,14 @@ def test_printed_results_blank_seed_and_one_decimal(results, tmp_path):
     assert row.split("|")[9].strip() == ""  # no successful trial: no TT
 
 
+def test_claims_survive_a_method_that_solved_nothing(results):
+    failed = results.copy()
+    ours = failed["method"] == "ours"
+    failed.loc[ours, "SR"], failed.loc[ours, "TT"] = 0.0, math.nan
+    third = " ".join(" ".join(report.claims(report.aggregate(failed))).split()).split("3. ")[1]
+    assert "in 0 of 4 cells" in third and "faster than Nearest-one in 0 of 4" in third
+
+
 def test_claims_follow_the_numbers(agg):
     # words joined again across the 100-column wrap
     items = " ".join("\n".join(report.claims(agg)).replace("\n   ", " ").split(" ")).split("\n2. ")

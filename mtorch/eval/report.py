@@ -676,7 +676,10 @@ def claims(
         best = best_cells(cells.assign(grid="all"))
         ours = best[best.method == "ours"]
         wins = int((ours["TT_best"] & np.isclose(ours.SR, 1.0)).sum())
-        wide = cells.pivot_table(index=key, columns="method", values="TT")
+        # a method that solved no trial anywhere has no TT column: put it back, empty
+        wide = cells.pivot_table(index=key, columns="method", values="TT").reindex(
+            columns=sorted(present)
+        )
         faster = int((wide["ours"] < wide["nearest_one"]).sum())
         rate = wins / n_cells if n_cells else 0.0
         verdict = (
@@ -688,6 +691,7 @@ def claims(
         )
         if "eager_handset" in set(agg["method"]):
             wide_all = _cells_of(agg).pivot_table(index=key, columns="method", values="TT")
+            wide_all = wide_all.reindex(columns=sorted(set(agg["method"])))
             expert = int((wide_all["ours"] < wide_all["eager_handset"]).sum())
             details += f" (faster than its cloning expert eager_handset in {expert})"
         found[3] = (
