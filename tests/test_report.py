@@ -516,3 +516,13 @@ def test_summary_is_readable_at_100_columns():
     assert max(len(line) for line in summary.splitlines()) <= 100
     assert "**Grid A" in summary and "**Grid B" in summary
     assert "| ours " in summary and " / " in summary
+
+
+def test_results_page_shows_the_stats_tables_a_report_has(results, tmp_path):
+    oracle = results[results.method == "nearest_one"].assign(method="oracle")
+    oracle["TT"] = oracle["TT"] - 10.0
+    written = report.write_report(pd.concat([results, oracle], ignore_index=True), tmp_path)
+    assert "oracle_gap.md" in written
+    page = written["report.md"].read_text()
+    assert "## Beyond the study" in page and (tmp_path / "oracle_gap.md").read_text() in page
+    assert "## Beyond the study" not in report.results_page(report.aggregate(results), None, "f")

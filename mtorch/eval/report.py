@@ -466,9 +466,11 @@ def write_report(
     returns = final_returns(curves) if _has_returns(curves) else None
     paths.append(atomic_write_text(out_dir / "summary.md", summary_markdown(agg, returns)))
     figure_names = {p.name for p in paths if p.parent == fig_dir}
+    written = {p.stem: p for p in paths if p.parent == out_dir and p.suffix == ".md"}
+    extra = [written[name].read_text() for name in STATS_TABLES if name in written]
     paths.append(
         atomic_write_text(
-            out_dir / "report.md", results_page(agg, returns, "figures", figure_names)
+            out_dir / "report.md", results_page(agg, returns, "figures", figure_names, extra)
         )
     )
     return {str(path.relative_to(out_dir)): path for path in paths}
@@ -502,6 +504,9 @@ STUDY_METHODS = ("ours", "local", "nocom", "nodynamics", "nearest", "one", "near
 SUMMARY_LEAVES_OUT = ("handset",)
 """Methods the README's summary leaves to docs/results.md (the hand-set action `handset`, which
 eager_handset supersedes), to keep it short."""
+STATS_TABLES = ("oracle_gap", "paired", "grid_c_scale")
+"""The tables of :func:`~mtorch.eval.stats.write_stats` that the results page shows when a
+report has them (``<name>.md``)."""
 README_BEGIN = "<!-- results:begin -->"
 README_END = "<!-- results:end -->"
 REGENERATE = "python -m mtorch.eval.report outputs/reference"
@@ -756,10 +761,12 @@ def results_page(
     returns: pd.DataFrame | None,
     figure_dir: str,
     figure_names: set[str] | None = None,
+    extra: list[str] | None = None,
 ) -> str:
     """The full results page (docs/results.md for the published results): every study table with
-    its CIs and bold best cells, t_a, the final training returns, the claims and the figures,
-    linked under ``figure_dir`` (those in ``figure_names``; all of :data:`FIGURES` if None)."""
+    its CIs and bold best cells, t_a, the final training returns, the ``extra`` Markdown tables
+    (those of :data:`STATS_TABLES` there are), the claims and the figures, linked under
+    ``figure_dir`` (those in ``figure_names``; all of :data:`FIGURES` if None)."""
     tables = study_tables(agg)
     trials, seeds = int(agg["trials"].max()), int(agg["seeds"].max())
     lines = [
@@ -793,6 +800,8 @@ def results_page(
             returns_markdown(returns),
             "",
         ]
+    if extra:
+        lines += ["## Beyond the study", ""] + [table.rstrip() + "\n" for table in extra]
     lines += ["## The study's claims", ""] + claims(agg, returns) + ["", "## Figures", ""]
     for name, caption in FIGURES.items():
         if figure_names is None or name in figure_names:
@@ -827,8 +836,13 @@ def render_docs(reference: Path, repo: Path) -> dict[Path, str]:
     readme = (repo / "README.md").read_text()
     begin, end = readme.index(README_BEGIN) + len(README_BEGIN), readme.index(README_END)
     summary = summary_markdown(agg, returns)
+    extra = [
+        (reference / f"{name}.md").read_text()
+        for name in STATS_TABLES
+        if (reference / f"{name}.md").is_file()
+    ]
     return {
-        repo / "docs" / "results.md": results_page(agg, returns, relative, names),
+        repo / "docs" / "results.md": results_page(agg, returns, relative, names, extra),
         repo / "README.md": readme[:begin] + "\n" + summary + readme[end:],
     }
 
