@@ -157,3 +157,13 @@ def test_help_lists_the_groups_that_apply(app):
     if app == "train":
         launchers = {p.stem for p in (Path(CONF_DIR) / "hydra" / "launcher").glob("*.yaml")}
         assert all(re.search(rf"\b{name}\b", groups) for name in launchers)
+
+
+def test_relative_links_resolve():
+    """Every relative link of the README and docs/ names a file or folder of the repo."""
+    for page in [README, *sorted((REPO / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)]+)\)", page.read_text()):
+            if target.startswith(("http://", "https://", "#")):
+                continue
+            path = (page.parent / target.split("#")[0]).resolve()
+            assert path.exists(), f"{page.relative_to(REPO)} links to missing {target}"
