@@ -224,62 +224,66 @@ def _median(results: list[dict], point: tuple[int, int, int], rate: str) -> floa
 
 
 def scaling(args: argparse.Namespace) -> None:
-    """Throughput and peak memory against num_envs and against (N, M); one process per point."""
+    """Throughput and peak memory against num_envs and against (N, M); one process per point.
+    With ``--replot``, redraw the figure from the JSON a previous sweep left next to it."""
+    path = Path(args.scaling)
+    if args.replot:
+        data = json.loads(path.with_suffix(".json").read_text())
+    else:
+        data = {"num_envs": [], "size": [], "load": os.getloadavg()[0]}
+        data.update(threads=args.threads, compiled=args.compile)
+        for num_envs in SCALING_NUM_ENVS:
+            data["num_envs"].append(_child(args, ROOT, num_envs, 6, 10, args.compile))
+            print(_row(data["num_envs"][-1]), flush=True)
+        for n, m in SCALING_SIZES:
+            data["size"].append(_child(args, ROOT, TARGET_NUM_ENVS, n, m, args.compile))
+            print(_row(data["size"][-1]), flush=True)
+        data["load"] = (data["load"] + os.getloadavg()[0]) / 2
+        path.with_suffix(".json").write_text(json.dumps(data, indent=1))
+    mode = "compiled" if data["compiled"] else "eager"
+    title = (
+        f"TransportEnv, {mode}, {data['threads']} thread(s), mean load average "
+        f"{data['load']:.1f} on {os.cpu_count()} cores"
+    )
+    plot_scaling(data, path, title)
+    print(f"wrote {path} and {path.with_suffix('.json')}")
+
+
+def plot_scaling(data: dict, path: Path, title: str) -> None:
+    """Two panels: rates (per second and per CPU second) and peak RSS growth against num_envs,
+    and against (N, M)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    by_envs = []
-    for num_envs in SCALING_NUM_ENVS:
-        r = _child(args, ROOT, num_envs, 6, 10, args.compile)
-        by_envs.append(r)
-        print(_row(r), flush=True)
-    by_size = []
-    for n, m in SCALING_SIZES:
-        r = _child(args, ROOT, TARGET_NUM_ENVS, n, m, args.compile)
-        by_size.append(r)
-        print(_row(r), flush=True)
-    path = Path(args.scaling)
-    path.with_suffix(".json").write_text(
-        json.dumps({"num_envs": by_envs, "size": by_size}, indent=1)
-    )
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    ax = axes[0]
-    x = [r["num_envs"] for r in by_envs]
-    ax.loglog(x, [r["robot_steps_per_s"] for r in by_envs], "o-", color="C0")
-    ax.set_xlabel("num_envs (scenarios), (N, M) = (6, 10)")
-    ax.set_ylabel("robot-steps/s", color="C0")
-    twin = ax.twinx()
-    twin.loglog(x, [r["env_rss_mib"] + 1e-3 for r in by_envs], "s--", color="C3")
-    twin.set_ylabel("peak RSS growth of the run (MiB)", color="C3")
-    ax.set_title("throughput against the number of scenarios")
-    ax.grid(True, which="both", alpha=0.3)
-    ax = axes[1]
-    labels = [f"({r['n_robots']}, {r['n_objects']})" for r in by_size]
-    pos = range(len(by_size))
-    ax.semilogy(
-        pos, [r["robot_steps_per_s"] for r in by_size], "o-", color="C0", label="robot-steps/s"
-    )
-    ax.semilogy(pos, [r["env_steps_per_s"] for r in by_size], "^-", color="C2", label="env-steps/s")
-    ax.set_xticks(list(pos), labels)
-    ax.set_xlabel(f"(N, M) at num_envs = {TARGET_NUM_ENVS}")
-    ax.set_ylabel("steps/s")
-    ax.legend(loc="lower left")
-    twin = ax.twinx()
-    twin.semilogy(pos, [r["env_rss_mib"] + 1e-3 for r in by_size], "s--", color="C3")
-    twin.set_ylabel("peak RSS growth of the run (MiB)", color="C3")
-    ax.set_title("throughput against the problem size")
-    ax.grid(True, which="both", alpha=0.3)
-    mode = "compiled" if args.compile else "eager"
-    fig.suptitle(
-        f"TransportEnv, {mode}, {args.threads} thread(s), load average "
-        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
-    )
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    panels = [
+        (data["num_envs"], [r["num_envs"] for r in data["num_envs"]], "num_envs, (N, M) = (6, 10)"),
+        (data["size"], list(range(len(data["size"]))), f"(N, M) at num_envs = {TARGET_NUM_ENVS}"),
+    ]
+    for ax, (rows, x, xlabel) in zip(axes, panels):
+        ax.plot(x, [r["robot_steps_per_s"] for r in rows], "o-", color="C0", label="robot-steps/s")
+        cpu = [r["robot_steps_per_cpu_s"] for r in rows]
+        ax.plot(x, cpu, "o:", color="C0", alpha=0.6, label="robot-steps per CPU second")
+        ax.plot(x, [r["env_steps_per_s"] for r in rows], "^-", color="C2", label="env-steps/s")
+        ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("steps/s")
+        ax.grid(True, which="both", alpha=0.3)
+        twin = ax.twinx()
+        twin.plot(x, [max(r["env_rss_mib"], 1e-3) for r in rows], "s--", color="C3")
+        twin.set_yscale("log")
+        twin.set_ylabel("peak RSS growth (MiB)", color="C3")
+    axes[0].set_xscale("log")
+    axes[0].set_title("against the number of scenarios")
+    axes[0].legend(loc="lower right", fontsize=8)
+    labels = [f"({r['n_robots']}, {r['n_objects']})" for r in data["size"]]
+    axes[1].set_xticks(range(len(labels)), labels)
+    axes[1].set_title("against the problem size")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    print(f"wrote {path} and {path.with_suffix('.json')}")
 
 
 def main() -> None:
@@ -303,6 +307,7 @@ def main() -> None:
     parser.add_argument("--baseline-rev", help="also measure this git revision, side by side")
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of the baseline")
     parser.add_argument("--scaling", metavar="PNG", help="measure the scaling sweep, plot it here")
+    parser.add_argument("--replot", action="store_true", help="redraw --scaling from its JSON")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument(
         "--threads",

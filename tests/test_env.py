@@ -1250,6 +1250,7 @@ def test_compiled_observation_is_bit_identical(random_actions, next_step):
             td = env.step(td.update(random_actions(env, g)))
             out.append(td.get("next").clone())
             td = next_step(env, td)
+        assert (env._observe.run is not env._observe.fn) == compiled  # no eager fallback
         return out
 
     for a, b in zip(rollout(False), rollout(True)):
