@@ -469,7 +469,9 @@ def observe(
     """
     batch, n, k = robot_pos.shape[0], cfg.n_robots, cfg.n_neighbours
     robot_index, robot_valid = nearest_robots(robot_pos, k)  # [B, N, K]
-    rv, ov = robot_valid.unsqueeze(-1), object_valid.unsqueeze(-1)  # [B, N, K, 1]
+    # validity as 0/1 floats once: multiplying by a bool mask converts it on every use
+    robot_flag, object_flag = robot_valid.to(robot_pos.dtype), object_valid.to(robot_pos.dtype)
+    rv, ov = robot_flag.unsqueeze(-1), object_flag.unsqueeze(-1)  # [B, N, K, 1]
 
     def gather_rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         """table [B, R, F], index [B, N, K] -> [B, N, K, F]."""
@@ -480,20 +482,21 @@ def observe(
     robot_rel = (gather_rows(robot_pos, robot_index) - me) * rv
     object_rel = (gather_rows(object_pos, object_index) - me) * ov
     object_v = gather_rows(object_vel, object_index) * ov
-    goal_rel = (goals[object_index] - me) * ov  # [B, N, K, 2]
+    goal = goals.index_select(0, object_index.reshape(-1)).view(batch, n, k, 2)
+    goal_rel = (goal - me) * ov  # [B, N, K, 2]
     parts = [robot_pos]
     if cfg.observe_priorities:
-        parts.append(phi.gather(2, object_index) * object_valid)  # [B, N, K]
+        parts.append(phi.gather(2, object_index) * object_flag)  # [B, N, K]
     parts.append(robot_rel.flatten(2))
     if cfg.observe_priorities:
         # neighbour j's priorities of i's K objects: [B, N, K(robots), K(objects)]
         m = phi.shape[-1]
         flat = robot_index.unsqueeze(-1) * m + object_index.unsqueeze(2)  # into φ as [B, N*M]
         neighbour_phi = phi.reshape(batch, -1).gather(1, flat.reshape(batch, -1))
-        neighbour_phi = neighbour_phi.view(batch, n, k, k) * rv * object_valid.unsqueeze(2)
+        neighbour_phi = neighbour_phi.view(batch, n, k, k) * rv * object_flag.unsqueeze(2)
         parts.append(neighbour_phi.flatten(2))
-    flags = robot_valid.to(robot_pos.dtype), object_valid.to(robot_pos.dtype)
-    parts += [flags[0], object_rel.flatten(2), object_v.flatten(2), goal_rel.flatten(2), flags[1]]
+    parts += [robot_flag, object_rel.flatten(2), object_v.flatten(2), goal_rel.flatten(2)]
+    parts.append(object_flag)
     return torch.cat(parts, -1)
 
 
