@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from mtorch.config import EvalConfig, MethodConfig, to_typed
+from mtorch.config import REFERENCE_CHECKPOINTS, EvalConfig, MethodConfig, to_typed
 from mtorch.envs.transport import TransportConfig, TransportEnv
 from mtorch.eval import evaluate, evaluate_cell, run_trials, summarize
 from mtorch.modules import make_policy
@@ -20,6 +24,7 @@ from mtorch.modules.scripted import NearestPolicy
 COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a"]
 EASY = TransportConfig(n_robots=3, n_objects=2, heavy_prob=0.0, horizon=120)
 """Two light objects and three robots: One delivers both well inside the horizon."""
+TINY_ENV = TransportConfig(horizon=10)
 
 
 def test_summarize_tt_is_nan_iff_no_success():
@@ -224,3 +229,258 @@ def test_published_actors_evaluate_out_of_the_box(compose_eval):
     ]
     results = evaluate(to_typed(compose_eval(overrides), EvalConfig))
     assert len(results) == 4 * 3 and set(results.seed) == {0, 1, 2}
+
+
+# --------------------------------------------------------------------------------------------
+# Batched evaluation: the same rows as one env per cell and seed
+# --------------------------------------------------------------------------------------------
+
+BATCHED = [
+    "trials=20",
+    "methods=[ours,nodynamics,nearest,one,nearest_one,handset]",
+    "train_seeds=[0,2]",
+    "grid@grids.A=train_cell",
+    "grids.A.n_objects=[4]",
+    "grids.A.heavy_prob=[0.0,1.0]",
+    "grid@grids.B=train_cell",
+    "grids.B.n_objects=[4]",
+    "grids.B.heavy_prob=[1.0,0.5]",
+    "env.horizon=150",
+    "jobs=1",
+]
+"""Cells sharing (N, M) across grids (one of them twice), learned and scripted methods of one
+env variant, One's draws, Nearest's and No-dynamics' deadlocks (fixed points), long enough
+for done trials to leave the batch."""
+
+
+def _one_env_per_cell(cfg: EvalConfig) -> pd.DataFrame:
+    """The rows as mtorch-eval computed them before batching: one env per cell and seed."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    rows = []
+    for grid, spec in cfg.grids.items():
+        for n, m, p in spec.cells():
+            for name in cfg.methods:
+                method = cfg.method_defs[name]
+                learned = method.policy == "learned"
+                for seed in cfg.train_seeds if learned else [None]:
+                    env_cfg = dataclasses.replace(cfg.env, n_robots=n, n_objects=m, heavy_prob=p)
+                    policy = make_policy(
+                        name,
+                        method,
+                        method.env_config(env_cfg),
+                        generator=torch.Generator().manual_seed(cfg.seed),
+                        train_seed=seed,
+                    )
+                    with set_exploration_type(ExplorationType.DETERMINISTIC):
+                        metrics = evaluate_cell(env_cfg, method, cfg.trials, cfg.seed, policy)
+                    key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": seed}
+                    action = cfg.action if learned else "scripted"
+                    rows.append({**key, "action": action, "trials": cfg.trials, **metrics})
+    return pd.DataFrame(rows, columns=COLUMNS).astype({"seed": "Int64"})
+
+
+def test_batched_evaluation_equals_one_env_per_cell(compose_eval):
+    cfg = to_typed(compose_eval(BATCHED), EvalConfig)
+    batched = evaluate(cfg)
+    pd.testing.assert_frame_equal(batched, _one_env_per_cell(cfg), check_exact=True)
+    assert (batched.SR < 1).any() and (batched.SR > 0).any()  # deadlocks and deliveries
+
+
+def test_shrinking_and_fixed_points_leave_the_trials_unchanged():
+    from mtorch.eval.evaluate import BlockPolicy
+
+    env_cfg = dataclasses.replace(EASY, n_objects=4, heavy_prob=1.0, horizon=300)
+    method = MethodConfig(policy="nearest")
+    calls = []
+
+    class Counting(NearestPolicy):
+        def forward(self, td):
+            calls.append(len(td))
+            return super().forward(td)
+
+    def trials(**options):
+        env = TransportEnv(method.env_config(env_cfg), num_envs=40, seed=2)
+        return run_trials(env, BlockPolicy([Counting()] * 2, 20), **options)
+
+    plain = trials()
+    steps_plain, calls[:] = len(calls), []
+    fast = trials(shrink=True, stop_fixed=True)
+    for key in plain:
+        torch.testing.assert_close(fast[key], plain[key], rtol=0, atol=0, equal_nan=True)
+    assert not plain["success"].all()  # 3 kg objects: Nearest deadlocks in some trials
+    assert len(calls) < steps_plain  # the deadlocked trials stopped at their fixed point
+    assert min(calls) < 40  # and the batch shrank
+
+
+# --------------------------------------------------------------------------------------------
+# Sampled or mean actions
+# --------------------------------------------------------------------------------------------
+
+
+def _stochastic_checkpoint(directory, name: str, method: MethodConfig, seed: int = 0):
+    """A freshly initialised stochastic (PPO-style) actor saved as ``<dir>/<name>/seed<k>.pt``."""
+    from mtorch.modules.actor import observation_signature
+    from mtorch.modules.policy import make_stochastic_actor
+
+    cfg = method.env_config(TransportConfig())
+    torch.manual_seed(seed)
+    actor = make_stochastic_actor(TransportEnv(cfg, num_envs=1, seed=0), depth=1, num_cells=8)
+    path = directory / name / f"seed{seed}.pt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    architecture = {"kind": "stochastic", "depth": 1, "num_cells": 8}
+    config = {"method": dataclasses.asdict(method)}
+    payload = {"actor": actor.state_dict(), "signature": observation_signature(cfg)}
+    torch.save({**payload, "architecture": architecture, "config": config}, path)
+    return path
+
+
+def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval, tmp_path):
+    _stochastic_checkpoint(tmp_path, "ours", MethodConfig())
+    overrides = [
+        "trials=4",
+        "jobs=1",
+        "methods=[ours,nearest]",
+        "train_seeds=[0]",
+        f"checkpoint_dir={tmp_path}",
+        "grid@grids.A=train_cell",
+        "~grids.B",
+        "env.horizon=30",
+        "per_trial=true",
+    ]
+    cfg = to_typed(compose_eval([*overrides, "action=sample"]), EvalConfig)
+    first = evaluate(cfg, tmp_path / "a")
+    again = evaluate(cfg, tmp_path / "b")
+    pd.testing.assert_frame_equal(first, again)  # reproducible
+    sampled = pd.read_csv(tmp_path / "a" / "trials.csv")
+    assert sampled.equals(pd.read_csv(tmp_path / "b" / "trials.csv"))
+    assert dict(zip(first.method, first.action)) == {"ours": "sample", "nearest": "scripted"}
+    mean_cfg = to_typed(compose_eval([*overrides, "action=mean"]), EvalConfig)
+    mean = evaluate(mean_cfg, tmp_path / "mean")
+    assert set(mean.action) == {"mean", "scripted"}
+    ours_sampled = sampled.query("method == 'ours'")
+    ours_mean = pd.read_csv(tmp_path / "mean" / "trials.csv").query("method == 'ours'")
+    assert not np.allclose(ours_sampled.r2, ours_mean.r2)  # the draws change the episodes
+    pd.testing.assert_frame_equal(  # scripted rows do not depend on the switch
+        first.query("method == 'nearest'").drop(columns="action"),
+        mean.query("method == 'nearest'").drop(columns="action"),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints: found seeds, method check, weights-only loading
+# --------------------------------------------------------------------------------------------
+
+REFERENCE = Path(REFERENCE_CHECKPOINTS)
+TINY_LEARNED = [
+    "trials=2",
+    "jobs=1",
+    "grid@grids.A=train_cell",
+    "~grids.B",
+    "env.horizon=10",
+]
+
+
+def test_checkpoint_dir_evaluates_the_seeds_it_finds(compose_eval, tmp_path, capsys):
+    for seed in (0, 2):
+        (tmp_path / "ours").mkdir(exist_ok=True)
+        shutil.copy(REFERENCE / "ours" / f"seed{seed}.pt", tmp_path / "ours" / f"seed{seed}.pt")
+    overrides = [*TINY_LEARNED, "methods=[ours]", f"checkpoint_dir={tmp_path}"]
+    results = evaluate(to_typed(compose_eval(overrides), EvalConfig))
+    assert list(results.seed) == [0, 2]
+    out = capsys.readouterr().out
+    assert "ours: evaluating training seeds [0, 2]" in out and "seed1.pt" in out  # says which
+    missing = [*TINY_LEARNED, "methods=[local]", f"checkpoint_dir={tmp_path}"]
+    with pytest.raises(FileNotFoundError, match="local/seed0.pt.*local/seed2.pt"):
+        evaluate(to_typed(compose_eval(missing), EvalConfig))
+
+
+def test_an_actor_of_another_method_is_refused(compose_eval, tmp_path):
+    (tmp_path / "ours").mkdir()
+    shutil.copy(REFERENCE / "local" / "seed0.pt", tmp_path / "ours" / "seed0.pt")
+    overrides = [*TINY_LEARNED, "methods=[ours]", "train_seeds=[0]", f"checkpoint_dir={tmp_path}"]
+    with pytest.raises(ValueError, match=r"global_comm=False.*'local'.*allow_method_mismatch"):
+        evaluate(to_typed(compose_eval(overrides), EvalConfig))
+    allowed = to_typed(compose_eval([*overrides, "allow_method_mismatch=true"]), EvalConfig)
+    assert len(evaluate(allowed)) == 1
+    with pytest.raises(ValueError, match="allow_method_mismatch"):  # make_policy checks too
+        make_policy(
+            "ours",
+            allowed.method_defs["ours"],
+            TINY_ENV,
+            checkpoint_dir=str(tmp_path),
+            train_seed=0,
+        )
+
+
+def test_published_checkpoints_load_weights_only_and_match_their_method():
+    from mtorch.modules import check_method, read_checkpoint
+
+    for name, flags in {
+        "ours": {},
+        "local": {"global_comm": False},
+        "nocom": {"global_comm": False, "observe_priorities": False},
+        "nodynamics": {
+            "global_comm": False,
+            "observe_priorities": False,
+            "priority_dynamics": False,
+        },
+    }.items():
+        for seed in (0, 1, 2):
+            path = REFERENCE / name / f"seed{seed}.pt"
+            check_method(read_checkpoint(path), name, MethodConfig(**flags), path)
+
+
+class _RunsCode:
+    def __reduce__(self):
+        return (print, ("this ran while loading a checkpoint",))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path, capsys):
+    from mtorch.modules import read_checkpoint
+
+    path = tmp_path / "shared.pt"
+    saved = torch.load(REFERENCE / "ours" / "seed0.pt", weights_only=True)
+    torch.save({**saved, "extra": _RunsCode()}, path)
+    with pytest.raises(ValueError, match=f"{path}.*weights_only=True"):
+        read_checkpoint(path)
+    assert "this ran" not in capsys.readouterr().out
+    path.write_bytes(path.read_bytes()[:100])  # truncated
+    with pytest.raises(ValueError, match=str(path)):
+        read_checkpoint(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation before any work
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("grids.A.heavy_prob=[1.5]", "grids.A.heavy_prob"),
+        ("grids.B.n_robots=[0]", "grids.B.n_robots"),
+        ("grids.A.n_objects=[]", "grids.A.n_objects"),
+        ("grids.B.n_robots=[60]", "grids.B"),  # too many robots for the sub-steps
+        ("action=greedy", "action"),
+    ],
+)
+def test_bad_values_name_the_key_as_typed(compose_eval, override, key):
+    with pytest.raises(ValueError, match=re.escape(key)) as error:
+        to_typed(compose_eval([override]), EvalConfig)
+    assert "env.heavy_prob" not in str(error.value)
+
+
+@pytest.mark.parametrize("override", ["env.n_objects=4", "env.heavy_prob=0.2"])
+def test_an_env_override_of_a_grid_axis_says_to_override_the_grid(compose_eval, override):
+    with pytest.raises(ValueError, match=r"override the grid instead, e\.g\. grids\.A\."):
+        to_typed(compose_eval([override]), EvalConfig)
+
+
+def test_the_cli_refuses_a_grid_axis_even_at_its_default_value():
+    from mtorch.eval.__main__ import reject_grid_overrides
+
+    for override in ("env.n_robots=3", "++env.heavy_prob=0.5"):
+        with pytest.raises(ValueError, match="grids.A"):
+            reject_grid_overrides([override])
+    reject_grid_overrides(["grids.A.n_robots=[3]", "env.horizon=50", "grid@grids.B=b"])

@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import ProbabilisticActor
 from tqdm import tqdm
 
 from mtorch.config import EvalConfig, MethodConfig
@@ -254,14 +255,89 @@ class BlockPolicy(TensorDictModuleBase):
         return torch.cat(flags).to(device)
 
     def keep(self, rows: torch.Tensor) -> None:
-        """Only the ``rows`` (bool, [batch]) of the batch remain, in order."""
+        """Only the ``rows`` (bool, [batch]) of the batch remain, in order (and a policy with a
+        ``keep`` of its own, a :class:`Population`, is told which of its rows)."""
         runs, start = [], 0
         for index, policy, stream in self.runs:
             count = int(rows[index].sum())
             if count:
+                if hasattr(policy, "keep"):
+                    policy.keep(rows[index])
                 runs.append((slice(start, start + count), policy, stream))
                 start += count
         self.runs = runs
+
+
+class Population(TensorDictModuleBase):
+    """Actors of one architecture (the training seeds of a learned method) acting as one call on
+    consecutive row groups of a batch, ``counts[s]`` rows for actor ``s``: their networks run
+    ``torch.vmap``-ed over stacked parameters (each group padded to the largest), then the
+    first actor's distribution head maps every row to its action. Equal, bit for bit, to each
+    actor on its own rows (tested), at the per-call cost of one actor."""
+
+    def __init__(self, actors: list[TensorDictModuleBase], counts: list[int]) -> None:
+        super().__init__()
+        self.network = actors[0].module[0].module  # o_i -> distribution parameters
+        self.obs_key, self.param_key = (
+            actors[0].module[0].in_keys[0],
+            actors[0].module[0].out_keys[0],
+        )
+        self.head = actors[0].module[1]  # distribution parameters -> action
+        self.params = torch.stack([TensorDict.from_module(a.module[0].module) for a in actors])
+        self.counts = list(counts)
+        self.in_keys, self.out_keys = list(actors[0].in_keys), list(actors[0].out_keys)
+
+    @staticmethod
+    def fits(actors: list[TensorDictModuleBase]) -> bool:
+        """Whether ``actors`` are torchrl ProbabilisticActors of one architecture and head,
+        whose network reads one key (the observation) and writes the head's parameters."""
+        if not all(isinstance(a, ProbabilisticActor) and len(a.module) == 2 for a in actors):
+            return False
+        first = actors[0]
+        nets = [TensorDict.from_module(a.module[0].module) for a in actors]
+        heads = [(a.module[1].distribution_class, a.module[1].distribution_kwargs) for a in actors]
+        return (
+            len(first.module[0].in_keys) == 1
+            and all(a.module[0].in_keys == first.module[0].in_keys for a in actors)
+            and all(a.module[0].out_keys == first.module[0].out_keys for a in actors)
+            and all(_same_structure(net, nets[0]) for net in nets)
+            and all(_same_value(head, heads[0]) for head in heads)
+        )
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        groups = td.get(self.obs_key).split(self.counts)  # [counts[s], N, D] each
+        top = max(self.counts)
+        padded = torch.stack(
+            [torch.cat([g, g.new_zeros(top - len(g), *g.shape[1:])]) for g in groups]
+        )
+
+        def act(params, obs):
+            with params.to_module(self.network):
+                return self.network(obs)
+
+        out = torch.vmap(act)(self.params, padded)  # [S, top, N, P]
+        td.set(self.param_key, torch.cat([o[:n] for o, n in zip(out, self.counts, strict=True)]))
+        return self.head(td)
+
+    def keep(self, rows: torch.Tensor) -> None:
+        """Only the ``rows`` (bool, [sum(counts)]) remain, in order."""
+        self.counts = [int(r.sum()) for r in rows.split(self.counts)]
+
+
+def _same_structure(a: TensorDictBase, b: TensorDictBase) -> bool:
+    keys = set(a.keys(True, True))
+    return keys == set(b.keys(True, True)) and all(a.get(k).shape == b.get(k).shape for k in keys)
+
+
+def _same_value(a, b) -> bool:
+    """Equality of plain data that may hold tensors (a distribution's kwargs)."""
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_value(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)):
+        return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b))
+    return a == b
 
 
 class RNGStream:
@@ -284,10 +360,9 @@ class RNGStream:
         else:
             torch.set_rng_state(state)
 
-    def __enter__(self) -> RNGStream:
+    def __enter__(self) -> None:
         self._outer = self._get()
         self._set(self.state)
-        return self
 
     def __exit__(self, *exc) -> None:
         self.state = self._get()
@@ -370,8 +445,9 @@ def find_checkpoints(cfg: EvalConfig) -> dict[str, list[int | None]]:
         if not found:
             raise FileNotFoundError(
                 f"{name}: no actor checkpoint for train_seeds={list(cfg.train_seeds)} in "
-                f"{cfg.checkpoint_dir}; looked for {', '.join(missing)}. Train them with "
-                "mtorch-train, or point checkpoint_dir=... at a folder of runs"
+                f"{cfg.checkpoint_dir}; looked for {', '.join(missing)} (and for run dirs' "
+                f"{name}/seed<k>/checkpoints/best.pt). Train them with mtorch-train, or point "
+                "checkpoint_dir=... at a folder of runs (outputs/train/<algo>)"
             )
         for s in found:
             saved = read_checkpoint(paths[s])
@@ -464,6 +540,12 @@ def _run_batch(cfg: EvalConfig, batch: Batch) -> dict[tuple, dict[str, np.ndarra
         sampled = cfg.action == "sample" and method.policy == "learned"
         key = stream_seed(cfg.seed, batch.n, batch.m, p, seed)
         streams.append(RNGStream(key, cfg.device) if sampled else None)
+    if cfg.action == "mean":  # each learned method's seeds as one vmap-ed call
+        for name, seeds in zip(batch.names, batch.seeds, strict=True):
+            actors = [reusable.get((name, seed)) for seed in seeds]
+            if methods[name].policy == "learned" and None not in actors and Population.fits(actors):
+                population = Population(actors, [len(batch.probs) * cfg.trials] * len(seeds))
+                policies = [population if p in actors else p for p in policies]
     policy = BlockPolicy(policies, cfg.trials, streams)
 
     variant = methods[batch.names[0]].env_config  # the same for every method of the batch

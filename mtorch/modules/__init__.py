@@ -46,25 +46,12 @@ def make_policy(
 
 
 def checkpoint_path(checkpoint_dir: str | Path, name: str, train_seed: int | None) -> Path:
-    """The actor of ``name`` trained with ``train_seed``, the first that exists of: a published
-    ``<dir>/<name>/seed<k>.pt``; the selected actor of a training run dir,
-    ``<dir>/<name>/seed<k>/checkpoints/best.pt``; or that of the one run dir under an algorithm's
-    folder, ``<dir>/<name>/<algo>/seed<k>/checkpoints/best.pt``. When none exists, the published
-    path (which error messages name). Several algorithms' runs of one seed are an error."""
+    """The actor of ``name`` trained with ``train_seed``: a published ``<dir>/<name>/seed<k>.pt``,
+    or the selected actor of a training run dir, ``<dir>/<name>/seed<k>/checkpoints/best.pt``
+    (``mtorch-train`` writes runs under ``outputs/train/<algo>``)."""
     published = Path(checkpoint_dir) / name / f"seed{train_seed}.pt"
     run = Path(checkpoint_dir) / name / f"seed{train_seed}" / "checkpoints" / "best.pt"
-    if published.is_file():
-        return published
-    if run.is_file():
-        return run
-    by_algo = sorted(Path(checkpoint_dir, name).glob(f"*/seed{train_seed}/checkpoints/best.pt"))
-    if len(by_algo) > 1:
-        found = ", ".join(str(p) for p in by_algo)
-        raise ValueError(
-            f"{name} seed {train_seed}: runs of several algorithms in {checkpoint_dir}/{name} "
-            f"({found}); point checkpoint_dir at a folder that holds one"
-        )
-    return by_algo[0] if by_algo else published
+    return run if not published.is_file() and run.is_file() else published
 
 
 def read_checkpoint(path: str | Path) -> dict:
@@ -110,9 +97,11 @@ def check_method(
     known: dict[str, MethodConfig] | None = None,
 ) -> None:
     """Refuse an actor trained as another method than ``method`` (evaluated as ``name``): its
-    stored variant flags (``config.method``) must equal the method's. ``known`` method
-    definitions, when given, let the message say which method the checkpoint is. With
-    ``allow_mismatch`` nothing is refused."""
+    stored variant flags (``config.method``, in old and new checkpoints alike) must equal the
+    method's; names may differ (a method may be evaluated under another name). The stored name
+    (``saved["method"]``, newer checkpoints), or else the ``known`` method definitions that have
+    the stored flags, tell the message what the checkpoint is. With ``allow_mismatch`` nothing
+    is refused."""
     if allow_mismatch:
         return
     flags = stored_method(saved)
@@ -127,13 +116,14 @@ def check_method(
     diff = ", ".join(
         f"{k}={flags[k]} (not {expected[k]})" for k in VARIANT_FLAGS if flags[k] != expected[k]
     )
-    trained_as = [
+    trained_as = [saved["method"]] if isinstance(saved.get("method"), str) else []
+    trained_as = trained_as or [
         other
         for other, definition in (known or {}).items()
         if definition.policy == "learned"
         and all(getattr(definition, flag) == flags[flag] for flag in VARIANT_FLAGS)
     ]
-    alias = f", as {' / '.join(map(repr, trained_as))} is" if trained_as else ""
+    alias = f" (as {' / '.join(map(repr, trained_as))})" if trained_as else ""
     raise ValueError(
         f"checkpoint {path} was trained with {diff}{alias}, but is evaluated as {name!r}; "
         "evaluate it under its own method, or pass allow_method_mismatch=true"
