@@ -133,6 +133,7 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         return evaluation
 
     # -- loop ------------------------------------------------------------------------------
+    first = True
     while not learner.done():
         frames_before = learner.frames
         metrics.update(learner.step())
@@ -140,6 +141,14 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         counters["iterations"] += 1
         frames = learner.frames
         elapsed = counters["wall_time"] + time.perf_counter() - clock
+        if first:  # the projected wall time, from the first batch of this invocation
+            first, spent = False, time.perf_counter() - clock
+            left = (cfg.algo.total_frames - frames) * spent / max(frames - frames_before, 1)
+            tqdm.write(
+                f"mtorch-train: {cfg.algo.total_frames:,} frames, projected "
+                f"{left / 60:.1f} min more at the first batch's {(frames - frames_before) / spent:,.0f} "
+                "frames/s (evaluations extra)"
+            )
         metrics["train/frames_per_s"] = frames / max(elapsed, 1e-9)
         for name, value in metrics.items():
             if name not in warm:

@@ -12,7 +12,6 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.algos import ppo
-from mtorch.algos.rollout import with_agent_done
 from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv, advance
 from mtorch.modules.actor import load_actor
@@ -92,7 +91,7 @@ def test_loss_decreases_on_a_fixed_batch():
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
     learner = ppo.PPO(cfg.algo, env, "cpu")
     learner.start()
-    data = with_agent_done(next(learner._batches), env).reshape(-1)
+    data = next(learner._batches).reshape(-1)
     with torch.no_grad():
         learner.loss.value_estimator(data)
 
@@ -153,7 +152,7 @@ def test_a_deadlock_costs_return_that_the_value_targets_see(set_state):
                 if td.get(("next", "done")).all():
                     break
                 td = advance(env, td)
-        data = with_agent_done(torch.stack(rollout, 1), env)  # [1, T]
+        data = torch.stack(rollout, 1)  # [1, T]
         with torch.no_grad():
             learner.loss.value_estimator(data)
         targets.append(data.get("value_target")[0, 0].mean().item())

@@ -15,7 +15,6 @@ from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from mtorch.algos.maddpg import STEPS, STORED_KEYS, Transitions
-from mtorch.algos.rollout import with_agent_done
 from mtorch.config import CONF_DIR, EvalConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate
@@ -111,7 +110,6 @@ def test_n_step_transitions_sum_rewards_and_stop_at_episode_end():
     cfg = compose_train(["env.horizon=5", f"algo.n_steps={n}", f"algo.gamma={gamma}"])
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=2, seed=0)
     rollout = env.rollout(steps, HandsetPolicy(2), break_when_any_done=False)
-    rollout = with_agent_done(rollout, env)
     buffer = ReplayBuffer(storage=LazyTensorStorage(100))
     stored = STORED_KEYS + [STEPS]
     Transitions(buffer, stored, cfg.algo, env.reward_key)(rollout.clone())

@@ -34,12 +34,11 @@ def clone_expert(
     algo: AlgoConfig,
     device: str,
     seed: int,
-    prepare,
     to_buffer,
     epochs: int = 20,
 ) -> dict[str, float]:
-    """Roll the hand-set policy ``algo.expert`` for ``algo.warm_start_frames`` frames, hand its batches (after
-    ``prepare``) to ``to_buffer``, and fit ``actor`` to its actions by mean squared error.
+    """Roll the hand-set policy ``algo.expert`` for ``algo.warm_start_frames`` frames, hand its
+    batches to ``to_buffer``, and fit ``actor`` to its actions by mean squared error.
     Returns the final cloning loss as ``{"warm_start/mse": ...}``."""
     env = TransportEnv(env_cfg, num_envs=algo.num_envs, device=device, seed=seed)
     collector = Collector(
@@ -52,7 +51,6 @@ def clone_expert(
     )
     observations, actions = [], []
     for data in collector:
-        data = prepare(data, env)
         data.set(("agents", "expert_action"), data.get(env.action_key))
         to_buffer(data)
         observations.append(

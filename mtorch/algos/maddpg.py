@@ -29,7 +29,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from mtorch.algos.bc import clamp_target, clone_expert
-from mtorch.algos.rollout import EpisodeReturns, with_agent_done
+from mtorch.algos.rollout import EpisodeReturns
 from mtorch.config import AlgoConfig
 from mtorch.envs import TransportEnv
 from mtorch.modules.actor import GLOBAL_STATE, make_actor, make_critic
@@ -128,7 +128,6 @@ class MADDPG:
             self.algo,
             self.device,
             seed=seed,
-            prepare=with_agent_done,
             # its own n-step tail: the clone's rollouts are another stream than the collector's
             to_buffer=Transitions(self.buffer, self.stored, self.algo, self.env.reward_key),
         )
@@ -154,7 +153,7 @@ class MADDPG:
         """Collect one batch, store it, and run ``updates_per_batch`` updates."""
         algo, metrics = self.algo, {}
         tick = time.perf_counter()
-        data = with_agent_done(next(self._batches), self.env)
+        data = next(self._batches)
         self.timers["collect"] += time.perf_counter() - tick
         if self.cloning:
             expert_action = self.expert(data.reshape(-1)).get(EXPERT)

@@ -22,7 +22,7 @@ from torchrl.collectors import Collector
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
-from mtorch.algos.rollout import EpisodeReturns, with_agent_done
+from mtorch.algos.rollout import EpisodeReturns
 from mtorch.config import PPOConfig
 from mtorch.envs import TransportEnv
 from mtorch.modules.policy import LOG_PROB, VALUE, make_stochastic_actor, make_value
@@ -111,7 +111,7 @@ class PPO:
         """Collect one batch and run the PPO epochs on it. Returns ``train/…`` metrics."""
         algo = self.algo
         tick = time.perf_counter()
-        data = with_agent_done(next(self._batches), self.env)  # [num_envs, T]
+        data = next(self._batches)  # [num_envs, T]
         self.timers["collect"] += time.perf_counter() - tick
         tick = time.perf_counter()
         stats = self.returns.update(data)

@@ -1,21 +1,9 @@
-"""What every on-line algorithm does with a collected batch: per-robot done flags for the
-multi-agent losses, and the returns of the episodes that ended in it."""
+"""The returns of the episodes that end in a collected batch, for every on-line algorithm."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-
-from mtorch.envs import TransportEnv
-
-
-def with_agent_done(data: TensorDictBase, env: TransportEnv) -> TensorDictBase:
-    """Copy the root done flags into the agents group, shaped like the per-robot reward, as the
-    multi-agent losses read reward and done from the same group."""
-    shape = data.get(("next", *env.reward_key)).shape
-    for key in ("done", "terminated"):
-        data.set(("next", "agents", key), data.get(("next", key)).unsqueeze(-1).expand(shape))
-    return data
 
 
 class EpisodeReturns:
