@@ -1,6 +1,9 @@
 # mtorch-eval: methods x grids x trials. Fields: mtorch/config.py (EvalConfig).
 #   mtorch-eval methods=[nearest,nearest_one] trials=20
 #   mtorch-eval grid@grids.B=train_cell            # swap a grid for another
+#   mtorch-eval grids.A.n_objects=[4]               # N, M, P come from the grids, never env.*
+#   mtorch-eval methods=[ours] action=sample        # sampled actions of a stochastic actor
+#   mtorch-eval methods=[ours] checkpoint_dir=outputs/train/mappo  # the seeds found there
 #   mtorch-eval +grid@grids.C=c                    # add grid C, large teams (not in the default)
 defaults:
   - eval_schema
