@@ -10,6 +10,7 @@ the paths it wrote.
 from __future__ import annotations
 
 import io
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -98,21 +99,12 @@ def training_curves(
                 run = run.sort_values("frames")
                 ax.plot(run["frames"], run["value"], color=colour, linewidth=0.5, alpha=0.35)
             frames, per_seed = aligned_seeds(runs, points, smooth, common=True)  # [F], [S, F]
-            ax.plot(
-                frames,
-                np.nanmean(per_seed, 0),
-                color=colour,
-                linewidth=1.8,
-                label=f"{method} ({len(per_seed)} seeds)",
-            )
-            ax.fill_between(
-                frames,
-                np.nanmin(per_seed, 0),
-                np.nanmax(per_seed, 0),
-                color=colour,
-                alpha=0.2,
-                linewidth=0,
-            )
+            with warnings.catch_warnings():  # a TT no seed has (no trial solved) stays a gap
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, low, high = (f(per_seed, 0) for f in (np.nanmean, np.nanmin, np.nanmax))
+            label = f"{method} ({len(per_seed)} seeds)"
+            ax.plot(frames, mean, color=colour, linewidth=1.8, label=label)
+            ax.fill_between(frames, low, high, color=colour, alpha=0.2, linewidth=0)
         ax.set(ylabel=label, title=metric)
         ax.set_xlim(left=0)
         ax.grid(alpha=0.3)
