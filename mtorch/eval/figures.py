@@ -102,8 +102,9 @@ def training_curves(
             with warnings.catch_warnings():  # a TT no seed has (no trial solved) stays a gap
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, low, high = (f(per_seed, 0) for f in (np.nanmean, np.nanmin, np.nanmax))
-            label = f"{method} ({len(per_seed)} seeds)"
-            ax.plot(frames, mean, color=colour, linewidth=1.8, label=label)
+            ax.plot(
+                frames, mean, color=colour, linewidth=1.8, label=f"{method} ({len(per_seed)} seeds)"
+            )
             ax.fill_between(frames, low, high, color=colour, alpha=0.2, linewidth=0)
         ax.set(ylabel=label, title=metric)
         ax.set_xlim(left=0)
