@@ -526,3 +526,8 @@ def test_results_page_shows_the_stats_tables_a_report_has(results, tmp_path):
     page = written["report.md"].read_text()
     assert "## Beyond the study" in page and (tmp_path / "oracle_gap.md").read_text() in page
     assert "## Beyond the study" not in report.results_page(report.aggregate(results), None, "f")
+
+
+def test_claims_take_ours_es_when_there_is_no_ours(agg):
+    renamed = agg.assign(method=agg["method"].replace({"ours": "ours_es"}))
+    assert report.claims(renamed) == report.claims(agg)

@@ -617,7 +617,11 @@ def claims(
     when one half holds); 2 counts the cells where One's TT is the longest; 3 counts the cells
     where Ours has SR = 1 and the lowest TT among the study's methods with SR = 1 (confirmed
     from 80% of the cells, partly from 50%); 4 compares the final R1 and R2 means; 5 compares
-    t_a at (6, 10, 0.5)."""
+    t_a at (6, 10, 0.5). Without ``ours`` in the results, ``ours_es`` (the same policy trained
+    by imitation + ES) stands in for it."""
+    if "ours" not in set(agg["method"]) and "ours_es" in set(agg["method"]):
+        # the structured policy trained by imitation + ES stands in for the study's Ours
+        agg = agg.assign(method=agg["method"].replace({"ours_es": "ours"}))
     cells = _cells_of(agg[agg["method"].isin(STUDY_METHODS)])
     key = ["N", "M", "P"]
     n_cells = len(cells.drop_duplicates(key))
