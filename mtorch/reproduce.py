@@ -29,7 +29,17 @@ from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write, atomic_write_text
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
-ALL_METHODS = LEARNED + ["nearest", "one", "nearest_one", "handset", "eager_handset", "oracle"]
+RECIPES = ["ours_es"]  # learned methods named for a recipe other than the run's algorithm
+ALL_METHODS = [
+    *LEARNED,
+    *RECIPES,
+    "nearest",
+    "one",
+    "nearest_one",
+    "handset",
+    "eager_handset",
+    "oracle",
+]
 
 
 @dataclass
@@ -56,9 +66,9 @@ class ReproduceConfig:
     seed<k>.pt`` (what mtorch-eval reads by default), the resolved configs and timing.json."""
 
     def __post_init__(self) -> None:
-        unknown = [m for m in self.methods if m not in LEARNED]
+        unknown = [m for m in self.methods if m not in LEARNED + RECIPES]
         if unknown:
-            raise ValueError(f"methods={unknown}: only learned methods train ({LEARNED})")
+            raise ValueError(f"methods={unknown}: only learned methods train ({LEARNED + RECIPES})")
         unknown = [m for m in self.eval_methods if m not in ALL_METHODS]
         if unknown:
             raise ValueError(f"eval_methods={unknown} unknown; known: {ALL_METHODS}")
@@ -109,7 +119,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     trained = [
         m
         for m in cfg.eval_methods
-        if m not in LEARNED or (m in cfg.methods and m not in incomplete)
+        if m not in LEARNED + RECIPES or (m in cfg.methods and m not in incomplete)
     ]
     eval_ok, eval_log = _run(
         [

@@ -19,6 +19,7 @@ GRID_YAMLS = sorted(p.stem for p in (Path(CONF_DIR) / "grid").glob("*.yaml"))
 EXPECTED_METHODS = {
     # name: (policy, global_comm, observe_priorities, priority_dynamics)
     "ours": ("learned", True, True, True),
+    "ours_es": ("learned", True, True, True),
     "local": ("learned", False, True, True),
     "nocom": ("learned", False, False, True),
     "nodynamics": ("learned", False, False, False),
@@ -146,6 +147,7 @@ def test_every_method_yaml_composes(compose_eval, name):
     flags = (method.policy, method.global_comm, method.observe_priorities, method.priority_dynamics)
     assert flags == EXPECTED_METHODS.get(name, flags)
     assert method == cfg.method_defs[name]  # same as the entry eval.yaml composes
+    assert method.name == name  # what a checkpoint records
 
 
 @pytest.mark.parametrize("name", METHOD_YAMLS)
