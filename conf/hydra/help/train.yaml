@@ -22,7 +22,7 @@ template: |-
     mtorch-train -m +sweep=train                           # every learned method x 3 seeds
 
   == Config groups (group=option) ==
-    method          ours, local, nocom, nodynamics (the learned methods)
+    method          ours, ours_es, local, nocom, nodynamics (the learned methods)
     algo            es, maddpg, maddpg_bc, maddpg_handset, mappo, ippo (from scratch)
     env             transport
     +sweep          train (with -m)
