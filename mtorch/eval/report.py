@@ -856,9 +856,12 @@ def update_docs(reference: Path, repo: Path) -> list[Path]:
     return [atomic_write_text(path, text) for path, text in render_docs(reference, repo).items()]
 
 
-def reference_episode(reference: Path, method: str = "ours", train_seed: int = 0) -> dict | None:
-    """One episode at (N, M) = (6, 10) of the published ``method`` actor of ``train_seed``,
-    trial seed 0, for the trajectory and priority figures (None when it is not published)."""
+def reference_episode(
+    reference: Path, method: str | None = None, train_seed: int = 0
+) -> dict | None:
+    """One episode at (N, M) = (6, 10) of the published ``method`` actor of ``train_seed``
+    (default: ``ours``, else ``ours_es``), trial seed 0, for the trajectory and priority figures
+    (None when it is not published)."""
     import torch
 
     from mtorch.config import MethodConfig
@@ -866,9 +869,11 @@ def reference_episode(reference: Path, method: str = "ours", train_seed: int = 0
     from mtorch.modules import checkpoint_path, make_policy
 
     checkpoints = Path(reference) / "checkpoints"
-    path = checkpoint_path(checkpoints, method, train_seed)
-    if not path.is_file():
+    candidates = [method] if method else ["ours", "ours_es"]
+    found = [m for m in candidates if checkpoint_path(checkpoints, m, train_seed).is_file()]
+    if not found:
         return None
+    method, path = found[0], checkpoint_path(checkpoints, found[0], train_seed)
     config = MethodConfig(**torch.load(path, weights_only=True)["config"]["method"])
     env_cfg = config.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
     policy = make_policy(
