@@ -173,6 +173,12 @@ def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
     for source, target in copies.items():
         if source.is_file():
             atomic_write(target, lambda tmp, source=source: shutil.copyfile(source, tmp))
+    repo = Path(CONF_DIR).parent
+    if dest.resolve() == (repo / "outputs" / "reference").resolve():
+        from mtorch.eval.report import update_docs
+
+        update_docs(dest, repo)  # docs/results.md and the README's results block
+    _say(f"published into {dest}")
 
 
 def _train(cfg: ReproduceConfig, root: Path, method: str, seed: int) -> tuple[bool, Path]:
@@ -245,7 +251,9 @@ def _example_episode(cfg: ReproduceConfig, output_dir: Path) -> dict | None:
     policy = make_policy(
         name, method, env_cfg, checkpoint_dir=str(output_dir / "train"), train_seed=seed
     )
-    return record_episode(env_cfg, policy, seed=0, steps=env_cfg.horizon)
+    return record_episode(
+        env_cfg, policy, seed=0, steps=env_cfg.horizon, method=name, train_seed=seed
+    )
 
 
 def _register() -> None:
