@@ -374,9 +374,10 @@ def _load(path: Path, device: str) -> dict:
 
 
 def _config_changes(saved: dict, current: dict, prefix: str = "") -> dict:
-    """``{dotted key: (saved, current)}`` for every leaf that differs, but RESUMABLE_CHANGES."""
+    """``{dotted key: (saved, current)}`` for every leaf that differs, but RESUMABLE_CHANGES.
+    A key the saved config lacks is a field added since (and its default keeps the behaviour)."""
     changes = {}
-    for key in sorted(set(saved) | set(current)):
+    for key in sorted(saved):
         name = prefix + str(key)
         a, b = saved.get(key), current.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
