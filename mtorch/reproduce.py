@@ -160,7 +160,10 @@ def _minutes(seconds: float) -> str:
 
 def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
     """Copy a finished reproduction in ``output_dir`` into ``dest`` (see ``publish``)."""
-    copies = {output_dir / "timing.json": dest / "timing.json"}
+    copies = {
+        output_dir / "timing.json": dest / "timing.json",
+        output_dir / "eval" / "trials.csv": dest / "trials.csv",
+    }
     for path in (output_dir / "report").rglob("*"):
         if path.is_file():
             copies[path] = dest / path.relative_to(output_dir / "report")
@@ -226,8 +229,14 @@ def _report(cfg: ReproduceConfig, output_dir: Path) -> None:
     curves = (
         read_curves(output_dir / "train") if any((output_dir / "train").glob("*/seed*")) else None
     )
+    trials_csv = output_dir / "eval" / "trials.csv"  # per_trial=true: the paired statistics
+    trials = pd.read_csv(trials_csv).astype({"seed": "Int64"}) if trials_csv.is_file() else None
     write_report(
-        results, output_dir / "report", curves=curves, episode=_example_episode(cfg, output_dir)
+        results,
+        output_dir / "report",
+        curves=curves,
+        episode=_example_episode(cfg, output_dir),
+        trials=trials,
     )
 
 

@@ -8,4 +8,5 @@ train_overrides:
   - eval_every=1000000
   - eval_trials=200
 eval_overrides:
+  - per_trial=true
   - trials=100

@@ -8,4 +8,5 @@ train_overrides:
   - algo.es_eval_every=2
   - eval_trials=20
 eval_overrides:
+  - per_trial=true
   - trials=20

@@ -6,4 +6,5 @@ algo: es
 train_overrides:
   - eval_trials=1000
 eval_overrides:
+  - per_trial=true
   - trials=100

@@ -895,10 +895,12 @@ def regenerate(reference: Path, repo: Path, figures_too: bool = True) -> list[Pa
     phases = (
         published_phases(reference / "configs" / "train", curves) if curves is not None else None
     )
+    trials_csv = reference / "trials.csv"  # per trial, for the paired statistics
+    trials = pd.read_csv(trials_csv).astype({"seed": "Int64"}) if trials_csv.is_file() else None
     written = []
     if figures_too:
         episode = reference_episode(reference)
-        written += list(write_report(results, reference, curves, episode, phases).values())
+        written += list(write_report(results, reference, curves, episode, phases, trials).values())
     return written + update_docs(reference, repo)
 
 
