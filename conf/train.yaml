@@ -5,7 +5,7 @@ defaults:
   - train_schema
   - env: transport
   - method: ours
-  - algo: maddpg
+  - algo: mappo
   - override hydra/help: train
   - override hydra/job_logging: stdout
   - _self_

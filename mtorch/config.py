@@ -372,10 +372,10 @@ class PPOConfig:
     """Units per hidden layer."""
     activation: str = "tanh"
     """Hidden activation, actor and value: tanh or relu."""
-    gates: str = "bernoulli"
-    """Send/listen gates: "bernoulli" draws 0 or 1; "continuous" draws Beta values the env
-    thresholds at 0.5 (SPEC §2)."""
-    critic_state: bool = False
+    gates: str = "continuous"
+    """Send/listen gates: "continuous" draws Beta values the env thresholds at 0.5 (SPEC §2);
+    "bernoulli" draws 0 or 1 (docs/experiments.md compares them)."""
+    critic_state: bool = True
     """The value also sees the env state (all priorities, object positions, velocities,
     delivery flags and masses) [ours]; the actor never does."""
 

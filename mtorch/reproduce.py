@@ -50,8 +50,9 @@ class ReproduceConfig:
     """Learned methods to train."""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """Training seeds of each learned method."""
-    algo: str = "es"
-    """The conf/algo/ choice every training run uses (es: the published recipe)."""
+    algo: str = "mappo"
+    """The conf/algo/ choice every training run uses (mappo: the published RL recipe; es: the
+    imitation + ES recipe of ours_es)."""
     train_overrides: list[str] = field(default_factory=list)
     """Further overrides of every training run (the preset's budget, e.g. algo.total_frames)."""
     eval_methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))

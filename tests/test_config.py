@@ -168,7 +168,7 @@ def test_overrides_reach_the_typed_config(compose_eval):
     cfg = to_typed(
         compose_eval(
             [
-                "env.heavy_prob=0.75",
+                "env.contact_radius=0.3",
                 "env.n_neighbours=3",
                 "trials=7",
                 "method_defs.nearest_one.stuck_threshold=2.5",
@@ -176,7 +176,7 @@ def test_overrides_reach_the_typed_config(compose_eval):
         ),
         EvalConfig,
     )
-    assert cfg.env.heavy_prob == 0.75 and cfg.env.n_neighbours == 3 and cfg.trials == 7
+    assert cfg.env.contact_radius == 0.3 and cfg.env.n_neighbours == 3 and cfg.trials == 7
     assert cfg.method_defs["nearest_one"].stuck_threshold == 2.5
 
 

@@ -43,6 +43,7 @@ TINY_EVAL = [
 
 def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
     cfg = ReproduceConfig(
+        algo="es",
         methods=["ours", "local"],
         seeds=[0, 1],
         train_overrides=TINY_TRAIN,

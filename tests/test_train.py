@@ -24,6 +24,7 @@ from mtorch.train import train
 register_configs()
 
 TINY_TRAIN = [
+    "algo=maddpg",
     "env.n_robots=2",
     "env.n_objects=3",
     "env.horizon=12",

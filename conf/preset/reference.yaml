@@ -1,10 +1,13 @@
 # @package _global_
-# The recipe of the published results in outputs/reference/ (conf/algo/es.yaml): behaviour
-# cloning of eager_handset on 1e6 frames, then evolution strategies (each iteration 12 actors x
-# 300 trials) up to 2.7e7 frames, the actor chosen on 1000 held-out trials. 100 trials per cell.
-algo: es
+# The recipe of the published RL actors (conf/algo/mappo.yaml): MAPPO from scratch, the same
+# settings and budget for the four learned methods, 310 collected batches of 256 x 64 frames
+# (5,079,040 frames, 17% of the study's 3e7: all a session's 2 cores allowed), the actor chosen
+# on 200 held-out trials every ~1e6 frames; one training seed. 100 trials per cell.
+algo: mappo
+seeds: [0]
 train_overrides:
-  - eval_trials=1000
+  - algo.total_frames=5079040
+  - eval_trials=200
 eval_overrides:
   - per_trial=true
   - trials=100

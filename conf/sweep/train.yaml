@@ -1,11 +1,10 @@
 # @package _global_
-# Every learned method x 3 seeds with the recipe of the published results (algo=es, its actors
-# chosen on 1000 held-out trials):
-#   mtorch-train +sweep=train -m
-# Run dirs: outputs/train/es/<method>/seed<k>/ (mtorch-eval checkpoint_dir=outputs/train/es).
+# Every learned method x 3 seeds with the recipe of the published RL actors (algo=mappo):
+#   mtorch-train -m +sweep=train
+#   mtorch-train -m +sweep=train algo=es          # the imitation + ES recipe of ours_es
+# Run dirs: outputs/train/<algo>/<method>/seed<k>/ (mtorch-eval checkpoint_dir=outputs/train/<algo>).
 defaults:
-  - override /algo: es
-eval_trials: 1000
+  - override /algo: mappo
 hydra:
   sweeper:
     params:

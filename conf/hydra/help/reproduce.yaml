@@ -9,18 +9,19 @@ template: |-
   Trains every learned method x seed (each run its own mtorch-train process, jobs at a time),
   evaluates all methods over both grids and writes the tables and figures into
   outputs/reproduce/<preset>/report/. Re-running skips the runs that finished. The preset sets
-  the budget: quick (minutes, the default), reference (the published results, about 2 h on 2
-  cores), paper (the study's MADDPG budget). publish=<dir> copies the report, the selected
-  actors and the resolved configs into <dir>.
+  the recipe and budget: quick (MAPPO on a tiny budget, minutes, the default), reference (the
+  published MAPPO actors), reference_es (the published ours_es: imitation + ES), paper (MAPPO
+  at the study's 3e7 frames x 3 seeds). publish=<dir> copies the report, the selected actors
+  and the resolved configs into <dir>.
 
   == Examples ==
     mtorch-reproduce                                   # preset=quick
     mtorch-reproduce preset=reference jobs=2 publish=outputs/reference
     mtorch-reproduce methods=[ours] seeds=[0] eval_methods=[ours,nearest_one]
-    mtorch-reproduce 'train_overrides=[algo.es_iterations=2]' 'eval_overrides=[trials=10]'
+    mtorch-reproduce 'train_overrides=[algo.total_frames=32768]' 'eval_overrides=[trials=10]'
 
   == Config groups (group=option) ==
-    preset          paper, quick, reference
+    preset          paper, quick, reference, reference_es
 
   == Keys ==
     methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, publish

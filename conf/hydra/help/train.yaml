@@ -7,7 +7,9 @@ template: |-
   ${hydra.help.header}
 
   Trains the shared actor of one learned method (ours, local, nocom or nodynamics) on the
-  training cell (N=3 robots, M=6 objects, P=0.5) with the chosen algorithm, evaluates it on
+  training cell (N=3 robots, M=6 objects, P=0.5) with the chosen algorithm (by default MAPPO
+  from scratch, the published recipe, at the study's 3e7 frames; it prints its projected wall
+  time after the first batch), evaluates it on
   held-out trials as it goes and keeps the best actor. It writes into its run folder,
   outputs/train/<algo>/<method>/seed<k>/ (printed at the start): config.yaml, the metrics under
   train/scalars/, checkpoints/last.pt (exact resume), checkpoints/actor.pt (final actor) and
@@ -16,14 +18,15 @@ template: |-
 
   == Examples ==
     mtorch-train method=local seed=2                       # one ablation, one seed
-    mtorch-train method=ours algo=es                       # the recipe of the published actors
-    mtorch-train algo=es algo.warm_start_frames=40000 algo.es_iterations=4   # minutes
+    mtorch-train method=ours algo=es                       # the recipe of ours_es
+    mtorch-train algo.total_frames=65536 algo.num_envs=64  # MAPPO (the default), minutes
     mtorch-train method=ours resume=true                   # continue an interrupted run
     mtorch-train -m +sweep=train                           # every learned method x 3 seeds
 
   == Config groups (group=option) ==
     method          ours, ours_es, local, nocom, nodynamics (the learned methods)
-    algo            es, maddpg, maddpg_bc, maddpg_handset, mappo, ippo (from scratch)
+    algo            mappo (the default), ippo (from scratch); es, maddpg, maddpg_bc,
+                    maddpg_handset
     env             transport
     +sweep          train (with -m)
     +search         maddpg (with -m: an Optuna search of its hyper-parameters;
@@ -32,7 +35,7 @@ template: |-
 
   == Frequent keys ==
     seed, threads, device, logger (csv, tensorboard, wandb), resume, progress, eval_every,
-    eval_trials, algo.total_frames, algo.warm_start, algo.warm_start_frames,
-    algo.es_iterations, algo.es_frames, env.<field> (e.g. env.n_objects=8)
+    eval_trials, algo.total_frames, algo.gates, algo.critic_state, algo.epochs, algo.lr,
+    algo.warm_start, algo.es_iterations, env.<field> (e.g. env.n_objects=8)
 
   ${hydra.help.footer}
