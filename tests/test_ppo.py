@@ -72,7 +72,7 @@ def test_resume_is_bit_identical(tmp_path, extra):
 
 
 def test_metrics_are_finite_and_the_actor_loads_for_another_team(tmp_path):
-    cfg = compose_ppo([])
+    cfg = compose_ppo(["algo.gates=bernoulli"])
     metrics = train(cfg, tmp_path)
     for key in ("train/loss_objective", "train/loss_critic", "train/entropy"):
         assert math.isfinite(metrics[key]), key
