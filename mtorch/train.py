@@ -126,7 +126,10 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         save_checkpoint(ckpt_dir, cfg, env, learner, counters)
 
     def evaluate(frames: int) -> dict[str, float]:
+        if counters.get("evaluated_at") == frames:  # this actor was evaluated already
+            return dict(counters["evaluation"])
         evaluation = _evaluate(actor, cfg, env_cfg)
+        counters["evaluated_at"], counters["evaluation"] = frames, evaluation
         for name, value in evaluation.items():
             logger.log_scalar(name, value, step=frames)
         _keep_best(evaluation, counters, frames, ckpt_dir / "best.pt", learner, cfg, env_cfg)

@@ -76,8 +76,8 @@ def training_curves(
     :func:`~mtorch.eval.training.read_curves`), its frames as the runs logged them. ``phases``
     (method, seed, phase, start, end; :func:`~mtorch.eval.training.read_phases`) puts the curves
     on the axis of all environment frames, from 0 with the warm start (each run is shifted by
-    its warm start's length), and shades and labels each phase. Each seed's curve is smoothed
-    with a rolling mean over ``smooth`` logged points. Writes ``training_curves.png|pdf``."""
+    its warm start's length), and shades and labels each phase. Each seed's training curve is
+    smoothed with a rolling mean over ``smooth`` logged points (the evaluations are not). Writes ``training_curves.png|pdf``."""
     shift = _warm_start_frames(phases)
     curves = curves.assign(
         frames=curves["frames"]
@@ -98,12 +98,18 @@ def training_curves(
             for _, run in runs.groupby("seed"):
                 run = run.sort_values("frames")
                 ax.plot(run["frames"], run["value"], color=colour, linewidth=0.5, alpha=0.35)
-            frames, per_seed = aligned_seeds(runs, points, smooth, common=True)  # [F], [S, F]
+            # the held-out evaluations are few and already means over many trials: unsmoothed
+            window = 1 if metric.startswith("eval/") else smooth
+            frames, per_seed = aligned_seeds(runs, points, window, common=True)  # [F], [S, F]
             with warnings.catch_warnings():  # a TT no seed has (no trial solved) stays a gap
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, low, high = (f(per_seed, 0) for f in (np.nanmean, np.nanmin, np.nanmax))
             ax.plot(
-                frames, mean, color=colour, linewidth=1.8, label=f"{method} ({len(per_seed)} seeds)"
+                frames,
+                mean,
+                color=colour,
+                linewidth=1.8,
+                label=f"{method} ({len(per_seed)} seed{'s' if len(per_seed) > 1 else ''})",
             )
             ax.fill_between(frames, low, high, color=colour, alpha=0.2, linewidth=0)
         ax.set(ylabel=label, title=metric)

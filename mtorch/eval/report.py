@@ -543,17 +543,32 @@ def returns_markdown(returns: pd.DataFrame) -> str:
     return table.to_markdown(index=False, disable_numparse=True, colalign=["left"] + ["right"] * 3)
 
 
+def _seed_note(agg: pd.DataFrame) -> str:
+    """ "; learned methods act with their mean action: ours, local: mean over 1 training seed;
+    ours_es: 3." — the seeds behind each learned row, grouped by their number."""
+    learned = agg[agg["seeds"] > 0].groupby("method", sort=False)["seeds"].max()
+    if learned.empty:
+        return "."
+    groups: dict[int, list[str]] = {}
+    for method, seeds in learned.items():
+        groups.setdefault(int(seeds), []).append(str(method))
+    parts = [
+        f"{', '.join(names)}: {n} training seed{'s' if n > 1 else ''}"
+        for n, names in groups.items()
+    ]
+    return "; learned methods (mean action) averaged over " + "; ".join(parts) + "."
+
+
 def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> str:
     """The compact summary the README embeds: both grids as "SR / TT" means (methods as rows,
     readable at 100 columns) and one line per study claim with its verdict (:func:`claims`)."""
     tables = study_tables(agg[~agg["method"].isin(SUMMARY_LEAVES_OUT)])
     trials = int(agg["trials"].max())
-    seeds = int(agg["seeds"].max())
     left_out = sorted(set(SUMMARY_LEAVES_OUT) & set(agg["method"]))
     intro = (
         f"SR / TT (s) per cell: SR is the fraction of the {trials} trials solved within the "
         "horizon, TT the mean time to deliver every object over the solved ones"
-        + (f"; learned methods: mean over {seeds} training seeds." if seeds else ".")
+        + _seed_note(agg)
         + " Confidence intervals, the best cells"
         + (f" and {', '.join(left_out)}" if left_out else "")
         + ": [docs/results.md](docs/results.md)."

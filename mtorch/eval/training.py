@@ -135,6 +135,8 @@ def published_phases(config_dir: str | Path, curves: pd.DataFrame) -> pd.DataFra
         method = path.relative_to(config_dir).parts[0]
         seed = int(path.stem.removeprefix("seed"))
         mine = curves[(curves["method"] == method) & (curves["seed"] == seed)]
+        if mine.empty:  # a published actor without published curves (e.g. ours_es)
+            continue
         for phase in run_phases(yaml.safe_load(path.read_text()), mine):
             rows.append({"method": method, "seed": seed, **phase})
     return pd.DataFrame(rows, columns=PHASE_COLUMNS)

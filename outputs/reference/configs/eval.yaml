@@ -25,57 +25,81 @@ env:
   observe_priorities: true
   priority_dynamics: true
   action_mode: priority
+  compile_kernels: false
 method_defs:
   ours:
+    name: ours
+    policy: learned
+    global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
+  ours_es:
+    name: ours_es
     policy: learned
     global_comm: true
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
   local:
+    name: local
     policy: learned
     global_comm: false
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
   nocom:
+    name: nocom
     policy: learned
     global_comm: false
     observe_priorities: false
     priority_dynamics: true
     stuck_threshold: 1.0
   nodynamics:
+    name: nodynamics
     policy: learned
     global_comm: false
     observe_priorities: false
     priority_dynamics: false
     stuck_threshold: 1.0
   nearest:
+    name: nearest
     policy: nearest
     global_comm: true
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
   one:
+    name: one
     policy: one
     global_comm: true
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
   nearest_one:
+    name: nearest_one
     policy: nearest_one
     global_comm: true
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
   handset:
+    name: handset
     policy: handset
     global_comm: true
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
   eager_handset:
+    name: eager_handset
     policy: eager_handset
+    global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
+  oracle:
+    name: oracle
+    policy: oracle
     global_comm: true
     observe_priorities: true
     priority_dynamics: true
@@ -85,11 +109,13 @@ methods:
 - local
 - nocom
 - nodynamics
+- ours_es
 - nearest
 - one
 - nearest_one
 - handset
 - eager_handset
+- oracle
 grids:
   A:
     n_robots:
@@ -119,8 +145,10 @@ train_seeds:
 - 0
 - 1
 - 2
-checkpoint_dir: /work/main/outputs/reproduce/fix/train
+checkpoint_dir: outputs/reproduce/reference/train
 device: cpu
 threads: 1
 jobs: 2
-per_trial: false
+per_trial: true
+action: mean
+allow_method_mismatch: false

@@ -25,51 +25,42 @@ env:
   observe_priorities: true
   priority_dynamics: true
   action_mode: priority
+  compile_kernels: false
 method:
+  name: local
   policy: learned
   global_comm: false
   observe_priorities: true
   priority_dynamics: true
   stuck_threshold: 1.0
 algo:
+  name: mappo
   num_envs: 256
-  collect_steps: 16
-  total_frames: 0
-  init_random_frames: 50000
-  buffer_size: 1024
-  batch_size: 1024
-  updates_per_batch: 4
+  rollout_steps: 64
+  total_frames: 5079040
+  epochs: 4
+  minibatch_size: 4096
+  lr: 0.0003
+  lr_end: 0.0003
   gamma: 0.99
-  n_steps: 1
-  actor_lr: 0.0003
-  critic_lr: 0.001
-  tau: 0.005
-  max_grad_norm: 10.0
+  gae_lambda: 0.95
+  clip_epsilon: 0.2
+  clip_value: true
+  entropy_coef: 0.01
+  entropy_coef_end: 0.001
+  critic_coef: 0.5
+  normalize_advantage: true
+  max_grad_norm: 1.0
   depth: 4
   num_cells: 64
-  action_margin: 0.05
-  critic_state: false
-  sigma_init: 0.3
-  sigma_end: 0.05
-  anneal_frames: 15000000
-  warm_start: eager_handset
-  warm_start_frames: 1000000
-  bc_weight: 0.0
-  bc_anneal_frames: 0
-  critic_warmup_frames: 0
-  es_iterations: 100
-  es_frames: 27000000
-  es_pairs: 6
-  es_sigma: 0.003
-  es_lr: 0.0005
-  es_trials: 300
-  es_failure_time: 1500.0
-  es_eval_every: 5
+  activation: tanh
+  gates: continuous
+  critic_state: true
 seed: 0
 device: cpu
 logger: csv
 eval_every: 1000000
-eval_trials: 1000
+eval_trials: 200
 eval_horizon: 600
 eval_seed: 1000003
 checkpoint_every: 1000000

@@ -27,7 +27,7 @@ env:
   action_mode: priority
 method:
   policy: learned
-  global_comm: false
+  global_comm: true
   observe_priorities: true
   priority_dynamics: true
   stuck_threshold: 1.0
@@ -65,7 +65,7 @@ algo:
   es_trials: 300
   es_failure_time: 1500.0
   es_eval_every: 5
-seed: 2
+seed: 0
 device: cpu
 logger: csv
 eval_every: 1000000
