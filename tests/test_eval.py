@@ -222,13 +222,15 @@ def test_published_actors_evaluate_out_of_the_box(compose_eval):
     overrides = [
         "trials=2",
         "jobs=1",
-        "methods=[ours,local,nocom,nodynamics]",
+        "methods=[ours,local,nocom,nodynamics,ours_es]",
         "grid@grids.A=train_cell",
         "~grids.B",
         "env.horizon=30",
     ]
     results = evaluate(to_typed(compose_eval(overrides), EvalConfig))
-    assert len(results) == 4 * 3 and set(results.seed) == {0, 1, 2}
+    for method, rows in results.groupby("method"):  # every published seed, and only those
+        published = {int(p.stem.removeprefix("seed")) for p in (REFERENCE / method).glob("*.pt")}
+        assert published and set(rows.seed) == published, method
 
 
 # --------------------------------------------------------------------------------------------
@@ -237,8 +239,8 @@ def test_published_actors_evaluate_out_of_the_box(compose_eval):
 
 BATCHED = [
     "trials=20",
-    "methods=[ours,nodynamics,nearest,one,nearest_one,handset]",
-    "train_seeds=[0,2]",
+    "methods=[ours_es,nodynamics,nearest,one,nearest_one,handset]",
+    "train_seeds=[0,1]",
     "grid@grids.A=train_cell",
     "grids.A.n_objects=[4]",
     "grids.A.heavy_prob=[0.0,1.0]",
@@ -384,7 +386,7 @@ TINY_LEARNED = [
 def test_checkpoint_dir_evaluates_the_seeds_it_finds(compose_eval, tmp_path, capsys):
     for seed in (0, 2):
         (tmp_path / "ours").mkdir(exist_ok=True)
-        shutil.copy(REFERENCE / "ours" / f"seed{seed}.pt", tmp_path / "ours" / f"seed{seed}.pt")
+        shutil.copy(REFERENCE / "ours_es" / f"seed{seed}.pt", tmp_path / "ours" / f"seed{seed}.pt")
     overrides = [*TINY_LEARNED, "methods=[ours]", f"checkpoint_dir={tmp_path}"]
     results = evaluate(to_typed(compose_eval(overrides), EvalConfig))
     assert list(results.seed) == [0, 2]
@@ -418,6 +420,7 @@ def test_published_checkpoints_load_weights_only_and_match_their_method():
 
     for name, flags in {
         "ours": {},
+        "ours_es": {},
         "local": {"global_comm": False},
         "nocom": {"global_comm": False, "observe_priorities": False},
         "nodynamics": {
@@ -426,8 +429,9 @@ def test_published_checkpoints_load_weights_only_and_match_their_method():
             "priority_dynamics": False,
         },
     }.items():
-        for seed in (0, 1, 2):
-            path = REFERENCE / name / f"seed{seed}.pt"
+        paths = sorted((REFERENCE / name).glob("seed*.pt"))
+        assert paths, name
+        for path in paths:
             check_method(read_checkpoint(path), name, MethodConfig(**flags), path)
 
 

@@ -442,10 +442,9 @@ def test_published_phases_read_the_configs():
     phases = published_phases(REFERENCE / "configs" / "train", curves)
     assert set(phases.method) == set(curves.method)
     ours = phases[(phases.method == "ours") & (phases.seed == 0)].set_index("phase")
-    assert ours.index[0].startswith("warm start") and ours.iloc[0].start == 0
-    assert ours.loc["ES", "start"] == ours.iloc[0].end  # no MADDPG phase in the ES recipe
     last = curves[(curves.method == "ours") & (curves.seed == 0)].frames.max()
-    assert ours.loc["ES", "end"] == ours.iloc[0].end + last
+    assert list(ours.index) == ["MAPPO"]  # from scratch: no warm start, no ES
+    assert ours.loc["MAPPO", "start"] == 0 and ours.loc["MAPPO", "end"] == last
 
 
 def test_episode_titles_name_method_cell_and_seed(handset_episode):
