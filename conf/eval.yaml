@@ -22,6 +22,7 @@ defaults:
   - grid@grids.A: a
   - grid@grids.B: b
   - override hydra/help: eval
+  - override hydra/job_logging: stdout
   - _self_
 
 env:
@@ -29,6 +30,7 @@ env:
 methods: [nearest, one, nearest_one, handset, oracle]
 
 hydra:
+  output_subdir: null  # mtorch-eval writes config.yaml itself, once the config is valid
   run:
     dir: outputs/eval/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:

@@ -5,8 +5,10 @@ defaults:
   - reproduce_schema
   - preset: quick
   - override hydra/help: reproduce
+  - override hydra/job_logging: stdout
   - _self_
 
 hydra:
+  output_subdir: null  # mtorch-reproduce writes config.yaml itself, once the config is valid
   run:
     dir: outputs/reproduce/${hydra:runtime.choices.preset}

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write, atomic_write_text
@@ -168,8 +168,8 @@ def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
     for path in (output_dir / "report").rglob("*"):
         if path.is_file():
             copies[path] = dest / path.relative_to(output_dir / "report")
-    for name, source in [("eval.yaml", "eval"), ("reproduce.yaml", ".")]:
-        copies[output_dir / source / ".hydra" / "config.yaml"] = dest / "configs" / name
+    copies[output_dir / "eval" / "config.yaml"] = dest / "configs" / "eval.yaml"
+    copies[output_dir / "config.yaml"] = dest / "configs" / "reproduce.yaml"
     for method, seed in runs:
         run = output_dir / "train" / method / f"seed{seed}"
         copies[run / "checkpoints" / "best.pt"] = dest / "checkpoints" / method / f"seed{seed}.pt"
@@ -277,7 +277,15 @@ _register()
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="reproduce")
 def main(cfg: DictConfig) -> None:
-    summary = reproduce(to_typed(cfg, ReproduceConfig), Path(HydraConfig.get().runtime.output_dir))
+    output_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        typed = to_typed(cfg, ReproduceConfig)
+    except BaseException:
+        if output_dir.is_dir() and not any(output_dir.iterdir()):
+            output_dir.rmdir()  # Hydra made it for a run that wrote nothing: leave no trace
+        raise
+    atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    summary = reproduce(typed, output_dir)
     print(json.dumps(summary["timing"], indent=2))
     for log in summary["failed"]:
         print(f"FAILED: see {log}")

@@ -187,7 +187,7 @@ def test_cli_rejects_a_misspelt_key(tmp_path):
     )
     assert done.returncode != 0
     assert "heavy_prb" in done.stderr, done.stderr
-    assert not (tmp_path / "run" / "results.csv").exists()
+    assert not (tmp_path / "run").exists()  # a rejected config leaves no folder behind
 
 
 @pytest.mark.slow
