@@ -637,7 +637,8 @@ def claims(
     if "ours" not in set(agg["method"]) and "ours_es" in set(agg["method"]):
         # the structured policy trained by imitation + ES stands in for the study's Ours
         agg = agg.assign(method=agg["method"].replace({"ours_es": "ours"}))
-    cells = _cells_of(agg[agg["method"].isin(STUDY_METHODS)])
+    # the study's grids only: grid C (large teams) is ours, beyond the study
+    cells = _cells_of(agg[agg["method"].isin(STUDY_METHODS) & agg["grid"].isin(["A", "B"])])
     key = ["N", "M", "P"]
     n_cells = len(cells.drop_duplicates(key))
     present = set(cells["method"])

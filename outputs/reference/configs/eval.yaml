@@ -139,6 +139,15 @@ grids:
     - 0.5
     - 0.75
     - 1.0
+  C:
+    n_robots:
+    - 12
+    - 24
+    n_objects:
+    - 20
+    - 40
+    heavy_prob:
+    - 0.5
 trials: 100
 seed: 0
 train_seeds:
