@@ -43,12 +43,19 @@ def test_objective_counts_failures_as_the_es_cost_does():
     assert objective({"eval/SR": 0.25, "eval/TT": 80.0}, failure_time=600.0) == 20.0 + 450.0
 
 
-def test_search_presets_compose_and_search_algo_fields(compose_train_search):
-    cfg = compose_train_search("maddpg")
+@pytest.mark.parametrize(
+    "name,searched",
+    [
+        ("maddpg", {"algo.actor_lr", "algo.critic_lr", "algo.tau", "algo.sigma_init"}),
+        ("mappo", {"algo.lr", "algo.entropy_coef", "algo.clip_epsilon", "algo.epochs"}),
+    ],
+)
+def test_search_presets_compose_and_search_algo_fields(compose_train_search, name, searched):
+    cfg = compose_train_search(name)
     params = cfg.hydra.sweeper.params
     assert cfg.hydra.sweeper._target_.endswith("OptunaSweeper")
     assert cfg.hydra.sweeper.direction == "minimize"
-    assert {"algo.actor_lr", "algo.critic_lr", "algo.tau", "algo.sigma_init"} <= set(params)
+    assert searched <= set(params) and cfg.algo.name == name
     for key in params:  # every searched key is a field of the algorithm's config
         assert key.split(".", 1)[1] in cfg.algo, key
 

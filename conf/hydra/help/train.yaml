@@ -29,7 +29,7 @@ template: |-
                     maddpg_handset
     env             transport
     +sweep          train (with -m)
-    +search         maddpg (with -m: an Optuna search of its hyper-parameters;
+    +search         maddpg, mappo (with -m: an Optuna search of its hyper-parameters;
                     pip install -e ".[search]")
     hydra/launcher  local_parallel, local_submitit, slurm (with -m; pip install -e ".[sweep]")
 
