@@ -26,7 +26,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from mtorch.config import CONF_DIR, to_typed
-from mtorch.io import atomic_write, atomic_write_text
+from mtorch.io import atomic_write, atomic_write_text, removed_if_left_empty
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
 RECIPES = ["ours_es"]  # learned methods named for a recipe other than the run's algorithm
@@ -278,12 +278,8 @@ _register()
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="reproduce")
 def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
+    with removed_if_left_empty(output_dir):
         typed = to_typed(cfg, ReproduceConfig)
-    except BaseException:
-        if output_dir.is_dir() and not any(output_dir.iterdir()):
-            output_dir.rmdir()  # Hydra made it for a run that wrote nothing: leave no trace
-        raise
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     summary = reproduce(typed, output_dir)
     print(json.dumps(summary["timing"], indent=2))

@@ -38,7 +38,7 @@ from mtorch.algos.es import EvolutionStrategies
 from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import evaluate_cell
-from mtorch.io import atomic_write, atomic_write_text, crash_point
+from mtorch.io import atomic_write, atomic_write_text, crash_point, removed_if_left_empty
 from mtorch.modules.actor import observation_signature
 
 register_configs()
@@ -428,14 +428,10 @@ def main(cfg: DictConfig) -> float:
     from mtorch.search import objective  # the cost's formula: mtorch/search.py
 
     output_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
+    with removed_if_left_empty(output_dir):
         typed = to_typed(cfg, TrainConfig)
         print(f"mtorch-train: writing to {output_dir}")
         metrics = train(typed, output_dir)
-    except BaseException:
-        if output_dir.is_dir() and not any(output_dir.iterdir()):
-            output_dir.rmdir()  # Hydra made it for a run that wrote nothing: leave no trace
-        raise
     cost = objective(metrics)
     print(" ".join(f"{k}={v:.4g}" for k, v in {**metrics, "eval/cost": cost}.items()))
     return cost

@@ -10,7 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mtorch.config import CONF_DIR, GRID_AXES, EvalConfig, register_configs, to_typed
 from mtorch.eval.evaluate import evaluate
-from mtorch.io import atomic_write_text
+from mtorch.io import atomic_write_text, removed_if_left_empty
 
 register_configs()
 
@@ -31,13 +31,9 @@ def reject_grid_overrides(overrides: list[str]) -> None:
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
 def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
+    with removed_if_left_empty(output_dir):
         reject_grid_overrides(list(HydraConfig.get().overrides.task))
         typed = to_typed(cfg, EvalConfig)
-    except BaseException:
-        if output_dir.is_dir() and not any(output_dir.iterdir()):
-            output_dir.rmdir()  # Hydra made it for a run that wrote nothing: leave no trace
-        raise
     # the resolved config, once it is valid (Hydra itself writes nothing into the folder)
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     print(f"mtorch-eval: writing to {output_dir}", flush=True)
