@@ -49,6 +49,21 @@ def test_a_truncated_replay_buffer_is_detected(tmp_path):
         train(compose_train(["resume=true"]), tmp_path)
 
 
+def test_the_buffer_checkpoint_holds_what_is_stored_not_the_capacity(tmp_path):
+    """32 transitions in a buffer of capacity 1e6: the dump is the 32, and a resume reads them."""
+    train(compose_train(["algo.total_frames=32", "algo.buffer_size=1000000"]), tmp_path)
+    small = _folder_bytes(next((tmp_path / "checkpoints").glob("buffer-*")))
+    train(compose_train(["algo.total_frames=64", "algo.buffer_size=1000000"]), tmp_path / "b")
+    double = _folder_bytes(next((tmp_path / "b" / "checkpoints").glob("buffer-*")))
+    assert small < 200_000 and 1.5 < double / small < 2.5, (small, double)
+    run = train(compose_train(["resume=true", "algo.buffer_size=1000000"]), tmp_path)
+    assert run["train/frames"] == 64
+
+
+def _folder_bytes(folder) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
 class RunsCode:
     def __reduce__(self):
         return (os.system, ("echo pwned",))

@@ -8,7 +8,6 @@ import torch
 from tensordict import TensorDict
 from test_train import actor_params, compose_train
 
-from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.algos.es import (
     EvolutionStrategies,
     PopulationPolicy,
@@ -16,6 +15,7 @@ from mtorch.algos.es import (
     repeated_trials,
     trial_costs,
 )
+from mtorch.envs import TransportConfig, TransportEnv
 from mtorch.modules.actor import make_actor
 from mtorch.train import train
 

@@ -21,7 +21,7 @@ from mtorch.eval import evaluate, evaluate_cell, run_trials, summarize
 from mtorch.modules import make_policy
 from mtorch.modules.scripted import NearestPolicy
 
-COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a"]
+COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a", "wall_s"]
 EASY = TransportConfig(n_robots=3, n_objects=2, heavy_prob=0.0, horizon=120)
 """Two light objects and three robots: One delivers both well inside the horizon."""
 TINY_ENV = TransportConfig(horizon=10)
@@ -147,9 +147,14 @@ def test_per_trial_rows_add_up_to_the_results(tiny_eval_cfg, tmp_path):
     assert not (tmp_path / "off" / "trials.csv").exists()
 
 
+def outcomes(results: pd.DataFrame) -> pd.DataFrame:
+    """The rows without their wall time, which no two runs share."""
+    return results.drop(columns="wall_s")
+
+
 def test_evaluate_is_reproducible(tiny_eval_cfg):
     first, again = evaluate(tiny_eval_cfg), evaluate(tiny_eval_cfg)
-    pd.testing.assert_frame_equal(first, again)
+    pd.testing.assert_frame_equal(outcomes(first), outcomes(again))
 
 
 def test_cli_writes_results(tmp_path):
@@ -172,6 +177,7 @@ def test_cli_writes_results(tmp_path):
     table = pd.read_csv(run_dir / "results.csv")
     assert list(table.columns) == COLUMNS
     assert len(table) == 2 and set(table["grid"]) == {"A", "B"}
+    assert (table["wall_s"] > 0).all() and table["wall_s"].nunique() == 1  # one (N, M), one run
 
 
 def test_cli_rejects_a_misspelt_key(tmp_path):
@@ -215,7 +221,7 @@ def test_scripted_methods_on_the_training_cell(compose_eval, tmp_path):
 def test_parallel_jobs_give_the_same_rows(tiny_eval_cfg):
     serial = evaluate(tiny_eval_cfg)
     parallel = evaluate(dataclasses.replace(tiny_eval_cfg, jobs=2))
-    pd.testing.assert_frame_equal(serial, parallel)
+    pd.testing.assert_frame_equal(outcomes(serial), outcomes(parallel))
 
 
 def test_published_actors_evaluate_out_of_the_box(compose_eval):
@@ -285,7 +291,9 @@ def _one_env_per_cell(cfg: EvalConfig) -> pd.DataFrame:
 def test_batched_evaluation_equals_one_env_per_cell(compose_eval):
     cfg = to_typed(compose_eval(BATCHED), EvalConfig)
     batched = evaluate(cfg)
-    pd.testing.assert_frame_equal(batched, _one_env_per_cell(cfg), check_exact=True)
+    pd.testing.assert_frame_equal(
+        outcomes(batched), outcomes(_one_env_per_cell(cfg)), check_exact=True
+    )
     assert (batched.SR < 1).any() and (batched.SR > 0).any()  # deadlocks and deliveries
 
 
@@ -353,7 +361,7 @@ def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval,
     cfg = to_typed(compose_eval([*overrides, "action=sample"]), EvalConfig)
     first = evaluate(cfg, tmp_path / "a")
     again = evaluate(cfg, tmp_path / "b")
-    pd.testing.assert_frame_equal(first, again)  # reproducible
+    pd.testing.assert_frame_equal(outcomes(first), outcomes(again))  # reproducible
     sampled = pd.read_csv(tmp_path / "a" / "trials.csv")
     assert sampled.equals(pd.read_csv(tmp_path / "b" / "trials.csv"))
     assert dict(zip(first.method, first.action)) == {"ours": "sample", "nearest": "scripted"}
@@ -364,8 +372,8 @@ def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval,
     ours_mean = pd.read_csv(tmp_path / "mean" / "trials.csv").query("method == 'ours'")
     assert not np.allclose(ours_sampled.r2, ours_mean.r2)  # the draws change the episodes
     pd.testing.assert_frame_equal(  # scripted rows do not depend on the switch
-        first.query("method == 'nearest'").drop(columns="action"),
-        mean.query("method == 'nearest'").drop(columns="action"),
+        outcomes(first.query("method == 'nearest'")).drop(columns="action"),
+        outcomes(mean.query("method == 'nearest'")).drop(columns="action"),
     )
 
 

@@ -24,6 +24,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.data.replay_buffers.writers import RoundRobinWriter
 from torchrl.envs.transforms import MultiStepTransform
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
@@ -106,9 +107,11 @@ class MADDPG:
         }
 
         # -- buffer --------------------------------------------------------------------------
+        self.writer = RoundRobinWriter()
         self.buffer = ReplayBuffer(
             storage=LazyTensorStorage(algo.buffer_size, device=device),
             sampler=RandomSampler(),
+            writer=self.writer,
             batch_size=algo.batch_size,
         )
         self.to_buffer = Transitions(self.buffer, stored, algo, env.reward_key)
@@ -232,10 +235,18 @@ class MADDPG:
         self.frames, self.updates = state["frames"], state["updates"]
 
     def dump(self, folder: Path) -> None:
-        self.buffer.dumps(folder)
+        """The stored transitions as a memory-mapped TensorDict, and the writer's cursor. Only
+        what is stored is written (torchrl's ``ReplayBuffer.dumps`` writes the whole capacity)."""
+        folder.mkdir(parents=True)
+        stored = len(self.buffer)
+        if stored:
+            self.buffer.storage[:stored].memmap(folder / "transitions")
+        torch.save(self.writer.state_dict(), folder / "writer.pt")
 
     def load(self, folder: Path) -> None:
-        self.buffer.loads(folder)
+        if (folder / "transitions").exists():
+            self.buffer.extend(TensorDict.load_memmap(folder / "transitions"))
+        self.writer.load_state_dict(torch.load(folder / "writer.pt", weights_only=True))
 
 
 class Transitions:

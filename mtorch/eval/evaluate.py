@@ -16,6 +16,7 @@ import functools
 import hashlib
 import math
 import multiprocessing
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,9 @@ from mtorch.config import EvalConfig, MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv, advance
 from mtorch.modules import check_method, checkpoint_path, make_policy, read_checkpoint
 
-COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a"]
+COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a", "wall_s"]
+"""``wall_s``: the wall time of the batched runs that evaluated this row's (N, M), every method,
+seed and P of it together (:func:`plan`); the same for every row of an (N, M)."""
 EXPLORATION = {"mean": ExplorationType.DETERMINISTIC, "sample": ExplorationType.RANDOM}
 """torchrl's exploration type for each ``EvalConfig.action``."""
 SCRIPTED_ACTION = "scripted"
@@ -468,20 +471,27 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
     run = functools.partial(_run_batch, cfg)
     progress = functools.partial(tqdm, total=len(batches), desc="eval", unit="batch", leave=False)
     trials: dict[tuple, dict[str, np.ndarray]] = {}
+    walls: dict[tuple[int, int], float] = {}
+
+    def collect(batch: Batch, done: tuple[dict, float]) -> None:
+        trials.update(done[0])
+        walls[(batch.n, batch.m)] = walls.get((batch.n, batch.m), 0.0) + done[1]
+
     if cfg.jobs > 1 and len(batches) > 1:
         context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
         workers = min(cfg.jobs, len(batches))
         with ProcessPoolExecutor(
             workers, mp_context=context, initializer=torch.set_num_threads, initargs=(cfg.threads,)
         ) as pool:
-            for done in progress(as_completed([pool.submit(run, b) for b in batches])):
-                trials.update(done.result())
+            futures = {pool.submit(run, b): b for b in batches}
+            for done in progress(as_completed(futures)):
+                collect(futures[done], done.result())
     else:
         threads = torch.get_num_threads()
         torch.set_num_threads(cfg.threads)
         try:
             for batch in progress(batches):
-                trials.update(run(batch))
+                collect(batch, run(batch))
         finally:
             torch.set_num_threads(threads)
 
@@ -496,7 +506,8 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
                     }
                     key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": seed}
                     action = cfg.action if learned else SCRIPTED_ACTION
-                    rows.append({**key, "action": action, "trials": cfg.trials, **summarize(cell)})
+                    outcome = {"trials": cfg.trials, **summarize(cell), "wall_s": walls[(n, m)]}
+                    rows.append({**key, "action": action, **outcome})
                     if cfg.per_trial:
                         table = pd.DataFrame({k: v.numpy() for k, v in cell.items()})
                         table.insert(0, "trial", range(cfg.trials))
@@ -513,8 +524,10 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
     return results
 
 
-def _run_batch(cfg: EvalConfig, batch: Batch) -> dict[tuple, dict[str, np.ndarray]]:
-    """``run_trials`` of one batch; per (method, N, M, P, training seed), each trial's outcome."""
+def _run_batch(cfg: EvalConfig, batch: Batch) -> tuple[dict[tuple, dict[str, np.ndarray]], float]:
+    """``run_trials`` of one batch: per (method, N, M, P, training seed), each trial's outcome;
+    and the batch's wall time (s), policies built and checkpoints read included."""
+    start = time.perf_counter()
     methods = {name: cfg.method_defs[name] for name in batch.names}
     base = dataclasses.replace(cfg.env, n_robots=batch.n, n_objects=batch.m)
     cells = {p: dataclasses.replace(base, heavy_prob=p) for p in batch.probs}
@@ -566,4 +579,4 @@ def _run_batch(cfg: EvalConfig, batch: Batch) -> dict[tuple, dict[str, np.ndarra
         out[(name, batch.n, batch.m, p, seed)] = {
             k: v[index].cpu().numpy() for k, v in result.items()
         }
-    return out
+    return out, time.perf_counter() - start

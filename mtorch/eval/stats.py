@@ -257,7 +257,8 @@ def gap_table(results: pd.DataFrame, reference: str = REFERENCE, bound: str = BO
 
 def scale_table(results: pd.DataFrame, grid: str = "C") -> pd.DataFrame:
     """SR, TT (s) and wall time (s) of each method in each cell of ``grid``: means over training
-    seeds (``wall_s`` per actor: the time its trials of the cell took; NaN when the results
+    seeds (``wall_s``: mtorch-eval's time for the whole cell, every method and seed batched
+    together; benchmarks/grid_c.py's time for one actor's trials of it; NaN when the results
     predate the column). Rows (N, M, P, method) in order of appearance."""
     rows = results[results["grid"] == grid]
     if "wall_s" not in rows:
@@ -317,7 +318,8 @@ PAIRED_CAPTION = (
 )
 SCALE_CAPTION = (
     "Grid C, large teams (actors trained at N=3, M=6): SR, TT (s, successful trials) and t_a, "
-    "mean over training seeds, and the wall time (s) of one actor's trials of the cell."
+    "mean over training seeds, and the wall time (s) of the cell: all its methods and seeds "
+    "evaluated together in one batched mtorch-eval run (the same for every row of a cell)."
 )
 
 

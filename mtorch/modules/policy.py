@@ -10,6 +10,8 @@ default) is the Beta mean and the more likely gate.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import distributions as D
@@ -36,7 +38,7 @@ class StructuredAction(D.Distribution):
     are per robot, [*B, N].
     """
 
-    arg_constraints: dict = {}
+    arg_constraints: ClassVar[dict] = {}
     has_rsample = False
 
     def __init__(self, param: torch.Tensor, n_beta: int, n_bernoulli: int) -> None:
@@ -46,7 +48,7 @@ class StructuredAction(D.Distribution):
         self.n_beta = n_beta
         super().__init__(param.shape[:-1], validate_args=False)
 
-    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+    def sample(self, sample_shape: tuple[int, ...] = ()) -> torch.Tensor:
         parts = [self.beta.sample(sample_shape)]
         if self.gate is not None:
             parts.append(self.gate.sample(sample_shape))
