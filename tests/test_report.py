@@ -16,6 +16,7 @@ import pytest
 from mtorch.config import MethodConfig
 from mtorch.envs.transport import TransportConfig
 from mtorch.eval import figures, report
+from mtorch.eval.training import final_returns
 from mtorch.modules.scripted import HandsetPolicy, NearestOnePolicy
 
 T1 = 12.706  # two-sided 95% Student t quantile, 1 degree of freedom (two seeds)
@@ -530,3 +531,31 @@ def test_results_page_shows_the_stats_tables_a_report_has(results, tmp_path):
 def test_claims_take_ours_es_when_there_is_no_ours(agg):
     renamed = agg.assign(method=agg["method"].replace({"ours": "ours_es"}))
     assert report.claims(renamed) == report.claims(agg)
+
+
+def _returns(spread: float) -> pd.DataFrame:
+    """Training curves of the four learned methods, 3 seeds each, R1 = 5, 4, 3, 2 (+ seed
+    offsets of ``spread``), R2 = 4 R1."""
+    rows = [
+        {"method": m, "seed": seed, "metric": f"train/{k}", "frames": f, "value": v}
+        for m, base in zip(("ours", "local", "nocom", "nodynamics"), (5, 4, 3, 2), strict=True)
+        for seed in range(3)
+        for f in range(10)
+        for k, v in (("R1", base + spread * seed), ("R2", 4 * base + spread * seed))
+    ]
+    return final_returns(pd.DataFrame(rows))
+
+
+@pytest.mark.parametrize("spread", [0.1, 1.0])
+def test_claim_4_reports_95_percent_intervals_over_seeds(agg, spread):
+    from mtorch.eval.stats import t_quantile
+
+    returns = _returns(spread)
+    assert list(returns.method) == ["ours", "local", "nocom", "nodynamics"]  # the claim's order
+    assert returns.R1_ci.iloc[0] == pytest.approx(t_quantile(2) * spread / math.sqrt(3))
+    text = "\n".join(report.claims(agg, returns))
+    fourth = " ".join(text.split("\n4. ")[1].split("\n5. ")[0].split())
+    assert "Order confirmed" in fourth and "95% CI" in fourth
+    # 4.303 x 1 / sqrt(3) = 2.5 > 0.5: neighbours overlap; 4.303 x 0.1 / sqrt(3) = 0.25 does not
+    assert ("95% intervals overlap for ours vs local" in fourth) == (spread == 1.0)
+    assert ("every neighbouring pair separated at 95%" in fourth) == (spread == 0.1)

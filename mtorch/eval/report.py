@@ -13,7 +13,6 @@ folder's report, docs/results.md and the README's results block from the publish
 from __future__ import annotations
 
 import itertools
-import math
 import os
 import textwrap
 from pathlib import Path
@@ -22,45 +21,13 @@ import numpy as np
 import pandas as pd
 
 from mtorch.eval import figures, stats
+from mtorch.eval.stats import ci_halfwidth, t_quantile  # noqa: F401 (re-exported)
 from mtorch.eval.tables import write_results
 from mtorch.eval.training import PHASE_COLUMNS, final_returns
 from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
 METRICS = ("SR", "TT", "t_a")
-T_975 = (
-    12.706,
-    4.303,
-    3.182,
-    2.776,
-    2.571,
-    2.447,
-    2.365,
-    2.306,
-    2.262,
-    2.228,
-    2.201,
-    2.179,
-    2.160,
-    2.145,
-    2.131,
-    2.120,
-    2.110,
-    2.101,
-    2.093,
-    2.086,
-    2.080,
-    2.074,
-    2.069,
-    2.064,
-    2.060,
-    2.056,
-    2.052,
-    2.048,
-    2.045,
-    2.042,
-)
-"""Two-sided 95% Student t quantiles (the 97.5% point) for 1..30 degrees of freedom."""
 ROWS = {"A": ["N"], "B": []}
 """Cell axes that head the rows of each grid's table besides the method: N for grid A
 (scalability, columns M), none for grid B (versatility, columns P)."""
@@ -68,21 +35,6 @@ T_A_CELL = (6, 10, 0.5)
 """(N, M, P) at which the study reports t_a."""
 DECIMALS = {"SR": 2, "TT": 1, "t_a": 1}
 LABELS = {"SR": "SR", "TT": "TT (s)", "t_a": "t_a (s)"}
-
-
-def t_quantile(df: int) -> float:
-    """97.5% quantile of Student's t with ``df`` degrees of freedom (1.96 beyond 30)."""
-    return T_975[df - 1] if df <= len(T_975) else 1.96
-
-
-def ci_halfwidth(values: pd.Series) -> float:
-    """Half-width of the 95% Student t confidence interval of the mean of the non-NaN
-    ``values``; NaN with fewer than two."""
-    values = values.dropna().astype(float)
-    n = len(values)
-    if n < 2:
-        return math.nan
-    return t_quantile(n - 1) * values.std(ddof=1) / math.sqrt(n)
 
 
 def aggregate(results: pd.DataFrame) -> pd.DataFrame:
@@ -531,16 +483,20 @@ def _cells_of(agg: pd.DataFrame) -> pd.DataFrame:
 
 def returns_markdown(returns: pd.DataFrame) -> str:
     """The final training returns (:func:`~mtorch.eval.training.final_returns`) as Markdown:
-    "mean ± std" over seeds."""
+    "mean ± 95% CI half-width" over seeds ("--" with one seed)."""
     table = pd.DataFrame(
         {
             "method": returns["method"],
-            "R1": [f"{m:.2f} ± {s:.2f}" for m, s in zip(returns.R1_mean, returns.R1_std)],
-            "R2": [f"{m:.2f} ± {s:.2f}" for m, s in zip(returns.R2_mean, returns.R2_std)],
+            "R1 (95% CI)": [f"{m:.2f} ± {_ci(c)}" for m, c in zip(returns.R1_mean, returns.R1_ci)],
+            "R2 (95% CI)": [f"{m:.2f} ± {_ci(c)}" for m, c in zip(returns.R2_mean, returns.R2_ci)],
             "seeds": returns["seeds"].astype(int).astype(str),
         }
     )
     return table.to_markdown(index=False, disable_numparse=True, colalign=["left"] + ["right"] * 3)
+
+
+def _ci(halfwidth: float) -> str:
+    return "--" if pd.isna(halfwidth) else f"{halfwidth:.2f}"
 
 
 def _seed_note(agg: pd.DataFrame) -> str:
@@ -729,22 +685,27 @@ def claims(
     order = ["ours", "local", "nocom", "nodynamics"]
     if returns is not None and set(order) <= set(returns["method"]):
         r = returns.set_index("method").loc[order]
-        r1 = ", ".join(f"{m} {r.R1_mean[m]:.2f} ± {r.R1_std[m]:.2f}" for m in order)
+        r1 = ", ".join(f"{m} {r.R1_mean[m]:.2f} ± {_ci(r.R1_ci[m])}" for m in order)
         ordered = all((r[c].diff().dropna() < 0).all() for c in ("R1_mean", "R2_mean"))
-        close = [
+        overlap = [  # neighbours whose 95% intervals of R1 or R2 overlap
             f"{a} vs {b}"
             for a, b in itertools.pairwise(order)
-            if r.R1_mean[a] - r.R1_mean[b] < max(r.R1_std[a], r.R1_std[b])
+            if any(
+                not r[f"{c}_mean"][a] - r[f"{c}_ci"][a] > r[f"{c}_mean"][b] + r[f"{c}_ci"][b]
+                for c in ("R1", "R2")
+            )
         ]
-        details = f"R1 {r1}; R2 in the {'same' if ordered else 'other'} order"
-        if close:
-            details += f"; within one seed std of each other: {', '.join(close)}"
+        details = f"R1 {r1} (95% CI over seeds); R2 in the {'same' if ordered else 'other'} order"
+        if overlap:
+            details += f"; 95% intervals overlap for {', '.join(overlap)}"
+        elif ordered:
+            details += "; every neighbouring pair separated at 95%"
         found[4] = (
             "Order confirmed" if ordered else "Order not reproduced",
             details + "; chattering was not measured",
             "R1 "
             + " > ".join(f"{r.R1_mean[m]:.2f}" for m in order)
-            + (f"; within a seed std: {', '.join(close)}" if close else ""),
+            + (f"; 95% CIs overlap: {', '.join(overlap)}" if overlap else ""),
         )
 
     # 5. Ours carries objects in parallel more than Nearest-one (higher t_a)

@@ -36,6 +36,54 @@ REFERENCES = (BOUND,)
 """Methods that tables and figures show as references and never mark best."""
 Z_95 = 1.959963984540054
 """Two-sided 95% normal quantile."""
+T_975 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
+"""Two-sided 95% Student t quantiles (the 97.5% point) for 1..30 degrees of freedom."""
+
+
+def t_quantile(df: int) -> float:
+    """97.5% quantile of Student's t with ``df`` degrees of freedom (1.96 beyond 30)."""
+    return T_975[df - 1] if df <= len(T_975) else 1.96
+
+
+def ci_halfwidth(values: pd.Series) -> float:
+    """Half-width of the 95% Student t confidence interval of the mean of the non-NaN
+    ``values``; NaN with fewer than two."""
+    values = values.dropna().astype(float)
+    n = len(values)
+    if n < 2:
+        return math.nan
+    return t_quantile(n - 1) * values.std(ddof=1) / math.sqrt(n)
 
 
 # --------------------------------------------------------------------------------------------

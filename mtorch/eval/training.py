@@ -144,7 +144,10 @@ def published_phases(config_dir: str | Path, curves: pd.DataFrame) -> pd.DataFra
 
 def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
     """Per method: R1 and R2 averaged over the last ``tail`` of each run's logged points, then
-    mean and standard deviation over seeds."""
+    the mean, standard deviation and 95% Student t half-width (``_ci``) over seeds. Rows in the
+    order of the study's claim (Ours, Local, No-com, No-dynamics), other methods after."""
+    from mtorch.eval.stats import ci_halfwidth
+
     train = curves[curves.metric.isin(["train/R1", "train/R2"])]
 
     def last(group: pd.DataFrame) -> float:
@@ -152,7 +155,15 @@ def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
         return group.sort_values("frames").value.tail(n).mean()
 
     per_seed = train.groupby(["method", "metric", "seed"]).apply(last, include_groups=False)
-    summary = per_seed.groupby(["method", "metric"]).agg(["mean", "std", "count"]).unstack("metric")
+    stats = ["mean", "std", ("ci", ci_halfwidth), "count"]
+    summary = per_seed.groupby(["method", "metric"]).agg(stats).unstack("metric")
     summary.columns = [f"{metric.split('/')[1]}_{stat}" for stat, metric in summary.columns]
     summary = summary.rename(columns={"R1_count": "seeds"}).drop(columns="R2_count")
-    return summary[["R1_mean", "R1_std", "R2_mean", "R2_std", "seeds"]].reset_index()
+    order = [m for m in CLAIM_ORDER if m in summary.index]
+    summary = summary.loc[order + [m for m in summary.index if m not in order]]
+    columns = ["R1_mean", "R1_std", "R1_ci", "R2_mean", "R2_std", "R2_ci", "seeds"]
+    return summary[columns].reset_index()
+
+
+CLAIM_ORDER = ("ours", "local", "nocom", "nodynamics")
+"""The learned methods in the order of the study's training claim (R1, R2 decreasing)."""
