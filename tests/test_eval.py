@@ -21,7 +21,10 @@ from mtorch.eval import evaluate, evaluate_cell, run_trials, summarize
 from mtorch.modules import make_policy
 from mtorch.modules.scripted import NearestPolicy
 
-COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a", "wall_s"]
+COLUMNS = [
+    *("grid", "N", "M", "P", "method", "seed", "action", "trials"),
+    *("SR", "TT", "t_a", "wait", "switches", "wall_s"),
+]
 EASY = TransportConfig(n_robots=3, n_objects=2, heavy_prob=0.0, horizon=120)
 """Two light objects and three robots: One delivers both well inside the horizon."""
 TINY_ENV = TransportConfig(horizon=10)
@@ -32,6 +35,8 @@ def test_summarize_tt_is_nan_iff_no_success():
         "success": torch.tensor([False, False]),
         "completion_time": torch.tensor([math.nan, math.nan]),
         "parallel_time": torch.tensor([3.0, 4.0]),
+        "wait_time": torch.tensor([5.0, 6.0]),
+        "switches": torch.tensor([1.0, 2.0]),
     }
     metrics = summarize(failed)
     assert metrics["SR"] == 0.0 and math.isnan(metrics["TT"]) and math.isnan(metrics["t_a"])
@@ -39,9 +44,11 @@ def test_summarize_tt_is_nan_iff_no_success():
         "success": torch.tensor([True, False, True, True]),
         "completion_time": torch.tensor([10.0, math.nan, 20.0, 30.0]),
         "parallel_time": torch.tensor([1.0, 9.0, 2.0, 3.0]),
+        "wait_time": torch.tensor([3.0, 50.0, 6.0, 0.0]),
+        "switches": torch.tensor([0.0, 7.0, 1.0, 2.0]),
     }
-    metrics = summarize(mixed)
-    assert metrics == {"SR": 0.75, "TT": 20.0, "t_a": 2.0}  # over the successful trials only
+    metrics = summarize(mixed)  # over the successful trials only
+    assert metrics == {"SR": 0.75, "TT": 20.0, "t_a": 2.0, "wait": 3.0, "switches": 1.0}
 
 
 def test_run_trials_times_match_a_plain_rollout(run_policy):
@@ -60,6 +67,9 @@ def test_run_trials_times_match_a_plain_rollout(run_policy):
     r1, r2 = (
         torch.stack([td.get(("next", "info", r))[:, 0] for td in history]) for r in ["r1", "r2"]
     )
+    stuck = torch.stack([td.get(("next", "agents", "stuck_time"))[..., 0] > 0 for td in history])
+    selected = torch.stack([td.get(("agents", "selection"))[..., 0] for td in history])  # [T, B, N]
+    delivered = torch.stack([td.get(("next", "objects", "delivered"))[..., 0] for td in history])
     for s in range(4):
         steps = terminated[:, s].nonzero()[0].item() + 1
         assert time[s].item() == steps * cfg.period
@@ -67,6 +77,15 @@ def test_run_trials_times_match_a_plain_rollout(run_policy):
         assert trials["parallel_time"][s].item() == expected
         assert torch.isclose(trials["r1"][s], r1[:steps, s].sum())  # every object, once
         assert torch.isclose(trials["r2"][s], r2[:steps, s].sum())
+        waited = stuck[:steps, s].float().mean(-1).sum() * cfg.period  # per robot
+        assert torch.isclose(trials["wait_time"][s], waited)
+        # per robot: a new selection while the one left is still undelivered; the selection
+        # at reset is arbitrary, so the first step's change does not count
+        switched = 0.0
+        for t in range(2, min(steps + 1, len(history))):
+            now, left = selected[t, s], selected[t - 1, s]
+            switched += ((now != left) & ~delivered[t - 1, s][left]).float().mean().item()
+        assert trials["switches"][s].item() == pytest.approx(switched)
     assert (trials["parallel_time"] > 0).any()  # robots on light objects carried in parallel
 
 
@@ -78,7 +97,9 @@ def test_evaluate_cell_metrics(horizon, solved):
         "one", method, method.env_config(env_cfg), generator=torch.Generator().manual_seed(0)
     )
     metrics = evaluate_cell(env_cfg, method, trials=3, seed=0, policy=policy)
-    assert set(metrics) == {"SR", "TT", "t_a"}
+    assert set(metrics) == {"SR", "TT", "t_a", "wait", "switches"}
+    if solved:  # One leaves an object only once it is delivered
+        assert metrics["switches"] == 0.0
     assert 0.0 <= metrics["SR"] <= 1.0
     assert math.isnan(metrics["TT"]) == (metrics["SR"] == 0.0)
     if solved:

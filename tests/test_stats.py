@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 from mtorch.eval.stats import (
+    against_reference,
     betainc,
     binomial_two_sided_p,
     gap_table,
@@ -177,6 +178,32 @@ def test_write_stats_writes_the_tables_it_has_inputs_for(tmp_path):
     # no trials, no grid C, no oracle: nothing to write
     ours_in_a = (results["method"] == "ours") & (results["grid"] == "A")
     assert write_stats(results[ours_in_a], tmp_path) == []
+
+
+def test_against_reference_counts_each_cell_once_with_its_diagnostics():
+    """Grid B's (6, 10, 0.5) is grid A's too: it counts once. Two seeds of Ours average; the
+    unsolved trials add up over seeds."""
+    rows = []
+    for grid in ("A", "B"):
+        for method, seed, sr, tt, wait in [
+            ("ours", 0, 0.98, 220.0, 30.0),
+            ("ours", 1, 1.00, 200.0, 20.0),
+            ("nearest_one", None, 1.00, 200.0, 10.0),
+            ("nearest", None, 0.50, 150.0, 5.0),
+        ]:
+            rows.append(
+                {"grid": grid, "N": 6, "M": 10, "P": 0.5, "method": method, "seed": seed}
+                | {"trials": 100, "SR": sr, "TT": tt, "t_a": 9.0, "wait": wait, "switches": 0.5}
+            )
+    results = pd.DataFrame(rows).astype({"seed": "Int64"})
+    table = against_reference(results)
+    assert len(table) == 1
+    row = table.iloc[0]
+    assert row["SR ours"] == pytest.approx(0.99) and row["unsolved ours"] == 2
+    assert row["dTT (%)"] == pytest.approx(5.0) and row["wait ours"] == 25.0
+    assert row["wait nearest_one"] == 10.0
+    assert against_reference(results.drop(columns="wait")).empty  # results that predate it
+    assert against_reference(results[results.method != "ours"]).empty
 
 
 def test_scale_table_reads_results_that_predate_the_wall_time_column():

@@ -34,8 +34,12 @@ from mtorch.config import EvalConfig, MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv, advance
 from mtorch.modules import check_method, checkpoint_path, make_policy, read_checkpoint
 
-COLUMNS = ["grid", "N", "M", "P", "method", "seed", "action", "trials", "SR", "TT", "t_a", "wall_s"]
-"""``wall_s``: the wall time of the batched runs that evaluated this row's (N, M), every method,
+COLUMNS = [
+    *("grid", "N", "M", "P", "method", "seed", "action", "trials"),
+    *("SR", "TT", "t_a", "wait", "switches", "wall_s"),
+]
+"""``wait`` (s) and ``switches``: per robot, over the successful trials (:func:`run_trials`).
+``wall_s``: the wall time of the batched runs that evaluated this row's (N, M), every method,
 seed and P of it together (:func:`plan`); the same for every row of an (N, M)."""
 EXPLORATION = {"mean": ExplorationType.DETERMINISTIC, "sample": ExplorationType.RANDOM}
 """torchrl's exploration type for each ``EvalConfig.action``."""
@@ -63,7 +67,11 @@ def run_trials(
 
     Returns per trial ([num_envs] each): ``success`` (bool), ``completion_time`` (s, NaN where
     not every object was delivered), ``parallel_time`` (s during which two or more objects
-    moved at once, up to completion) and the episode's returns ``r1`` and ``r2`` (SPEC §2).
+    moved at once, up to completion), the episode's returns ``r1`` and ``r2`` (SPEC §2), and
+    two diagnostics per robot, up to completion (NaN where the trial failed): ``wait_time`` (s at
+    a selected object that did not move: waiting for help) and ``switches`` (changes of
+    selection away from an object that is still undelivered: the chattering of the study's
+    claim 4).
 
     Both options need a :class:`BlockPolicy` (its ``droppable`` rows, those whose policy draws
     nothing, and ``keep``) and leave the results bit for bit the same. With ``shrink``, done
@@ -82,6 +90,9 @@ def run_trials(
     completion = torch.full((env.num_envs,), math.nan, device=env.device)
     parallel = torch.zeros(env.num_envs, device=env.device)
     returns = torch.zeros(2, env.num_envs, device=env.device)
+    waiting = torch.zeros(env.num_envs, device=env.device)
+    switches = torch.zeros(env.num_envs, device=env.device)
+    selection = None  # [rows, N]: the selection of the step before (at reset it is arbitrary)
     rows = torch.arange(env.num_envs, device=env.device)  # the trial in each row of the batch
     earlier = None  # with stop_fixed: what the future depends on, one step before
     if shrink or stop_fixed:
@@ -94,6 +105,14 @@ def run_trials(
         parallel[rows] += moving * period
         rewards = torch.stack([after.get(("info", "r1")), after.get(("info", "r2"))])[..., 0]
         returns[:, rows] += rewards * ~was_finished
+        stuck = after.get(("agents", "stuck_time")).squeeze(-1) > 0
+        waiting[rows] += stuck.float().mean(-1) * period * ~was_finished
+        now_selected = after.get(("agents", "selection")).squeeze(-1)
+        if selection is not None:
+            delivered = after.get(("objects", "delivered")).squeeze(-1)
+            switched = (now_selected != selection) & ~delivered.gather(1, selection)
+            switches[rows] += switched.float().mean(-1) * ~was_finished
+        selection = now_selected
         delivered_now = after.get("terminated").squeeze(-1) & ~was_finished
         completion[rows] = torch.where(delivered_now, (step + 1) * period, completion[rows])
         success[rows] |= delivered_now
@@ -113,7 +132,7 @@ def run_trials(
             if MIN_BATCH <= stay.sum() <= len(rows) // 2:
                 env, td = _keep_running(env, td, stay)
                 policy.keep(stay)
-                rows, droppable = rows[stay], droppable[stay]
+                rows, droppable, selection = rows[stay], droppable[stay], selection[stay]
                 earlier = None if earlier is None else earlier[stay]
     return {
         "success": success,
@@ -121,6 +140,8 @@ def run_trials(
         "parallel_time": parallel,
         "r1": returns[0],
         "r2": returns[1],
+        "wait_time": waiting.where(success, math.nan),
+        "switches": switches.where(success, math.nan),
     }
 
 
@@ -153,16 +174,24 @@ def _keep_running(
     return kept, td[running]
 
 
+SUMMARIZED = {
+    "TT": "completion_time",
+    "t_a": "parallel_time",
+    "wait": "wait_time",
+    "switches": "switches",
+}
+"""The result columns that :func:`summarize` averages over the successful trials, and the
+per-trial outcome of each."""
+
+
 def summarize(trials: dict[str, torch.Tensor]) -> dict[str, float]:
-    """SR, and TT and t_a over the successful trials (NaN where none succeeded)."""
+    """SR; TT, t_a, the wait per robot (s) and the switches per robot over the successful trials
+    (NaN where none succeeded)."""
     success = trials["success"]
-    if not success.any():
-        return {"SR": success.float().mean().item(), "TT": math.nan, "t_a": math.nan}
-    return {
-        "SR": success.float().mean().item(),
-        "TT": trials["completion_time"][success].mean().item(),
-        "t_a": trials["parallel_time"][success].mean().item(),
-    }
+    summary = {"SR": success.float().mean().item()}
+    for name, key in SUMMARIZED.items():
+        summary[name] = trials[key][success].mean().item() if success.any() else math.nan
+    return summary
 
 
 def evaluate_cell(

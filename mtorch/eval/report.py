@@ -28,12 +28,16 @@ from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
 METRICS = ("SR", "TT", "t_a")
+DIAGNOSTICS = ("wait", "switches")
+"""Per-robot diagnostics that results from mtorch-eval carry (older published ones may not):
+the seconds a robot waited at an object that did not move, and its changes of selection away
+from an undelivered object (chattering); over the successful trials, like TT and t_a."""
 ROWS = {"A": ["N"], "B": []}
 """Cell axes that head the rows of each grid's table besides the method: N for grid A
 (scalability, columns M), none for grid B (versatility, columns P)."""
 T_A_CELL = (6, 10, 0.5)
 """(N, M, P) at which the study reports t_a."""
-DECIMALS = {"SR": 2, "TT": 1, "t_a": 1}
+DECIMALS = {"SR": 2, "TT": 1, "t_a": 1, "wait": 1, "switches": 2}
 LABELS = {"SR": "SR", "TT": "TT (s)", "t_a": "t_a (s)"}
 
 
@@ -42,23 +46,29 @@ def aggregate(results: pd.DataFrame) -> pd.DataFrame:
 
     Columns: the cell and method, ``seeds`` (training seeds aggregated; 0 for scripted methods,
     whose single row passes through), ``trials`` (per seed), and for each of SR (fraction),
-    TT (s) and t_a (s) the mean over seeds and ``<metric>_ci``, the Student t half-width of the
-    95% interval (NaN for fewer than two seeds). TT and t_a of a seed with no successful trial are
-    NaN and left out of their mean. Rows keep the order of first appearance in ``results``.
+    TT (s) and t_a (s) (and the :data:`DIAGNOSTICS` that ``results`` has) the mean over seeds and
+    ``<metric>_ci``, the Student t half-width of the 95% interval (NaN for fewer than two seeds).
+    TT and t_a of a seed with no successful trial are NaN and left out of their mean. Rows keep
+    the order of first appearance in ``results``.
     """
+    metrics = _metrics(results)
     groups = results.groupby([*CELL, "method"], sort=False, dropna=False)
     rows = []
     for key, group in groups:
         row = dict(zip([*CELL, "method"], key, strict=True))
         row["seeds"] = int(group["seed"].notna().sum())
         row["trials"] = int(group["trials"].iloc[0])
-        for metric in METRICS:
+        for metric in metrics:
             row[metric] = group[metric].astype(float).mean()
             row[f"{metric}_ci"] = ci_halfwidth(group[metric])
         rows.append(row)
     columns = [*CELL, "method", "seeds", "trials"]
-    columns += [name for metric in METRICS for name in (metric, f"{metric}_ci")]
+    columns += [name for metric in metrics for name in (metric, f"{metric}_ci")]
     return pd.DataFrame(rows, columns=columns)
+
+
+def _metrics(frame: pd.DataFrame) -> tuple[str, ...]:
+    return METRICS + tuple(d for d in DIAGNOSTICS if d in frame.columns)
 
 
 # --------------------------------------------------------------------------------------------
@@ -431,9 +441,12 @@ def write_report(
 def _aggregate_markdown(agg: pd.DataFrame) -> str:
     """:func:`aggregate`'s frame as Markdown: SR (and its CI) with 3 decimals, times with 1, a
     blank where there is no value (no interval for a scripted method)."""
-    note = "Mean and 95% CI half-width (`_ci`, Student t) over training seeds; TT, t_a in s.\n\n"
+    note = (
+        "Mean and 95% CI half-width (`_ci`, Student t) over training seeds; TT, t_a, wait in s "
+        "(wait and switches per robot).\n\n"
+    )
     text = agg.copy()
-    for metric in METRICS:
+    for metric in _metrics(agg):
         digits = 3 if metric == "SR" else DECIMALS[metric]
         for column in (metric, f"{metric}_ci"):
             text[column] = ["" if pd.isna(v) else f"{v:.{digits}f}" for v in agg[column]]
@@ -456,7 +469,7 @@ STUDY_METHODS = ("ours", "local", "nocom", "nodynamics", "nearest", "one", "near
 SUMMARY_LEAVES_OUT = ("handset",)
 """Methods the README's summary leaves to docs/results.md (the hand-set action `handset`, which
 eager_handset supersedes), to keep it short."""
-STATS_TABLES = ("oracle_gap", "paired", "grid_c_scale")
+STATS_TABLES = ("ours_vs_nearest_one", "oracle_gap", "paired", "grid_c_scale")
 """The tables of :func:`~mtorch.eval.stats.write_stats` that the results page shows when a
 report has them (``<name>.md``)."""
 README_BEGIN = "<!-- results:begin -->"
@@ -700,9 +713,22 @@ def claims(
             details += f"; 95% intervals overlap for {', '.join(overlap)}"
         elif ordered:
             details += "; every neighbouring pair separated at 95%"
+        if "switches" in cells:  # the claim's chattering: switches away from undelivered objects
+            switches = cells.groupby("method")["switches"].mean()
+            if set(order) <= set(switches.index):
+                most = switches[order].idxmax()
+                verdict = (
+                    "No-dynamics chatters most"
+                    if most == "nodynamics"
+                    else (f"{most} chatters most, not No-dynamics")
+                )
+                listed = ", ".join(f"{m} {switches[m]:.2f}" for m in order)
+                details += f"; switches per robot (mean over the cells): {listed}: {verdict}"
+        else:
+            details += "; chattering was not measured"
         found[4] = (
             "Order confirmed" if ordered else "Order not reproduced",
-            details + "; chattering was not measured",
+            details,
             "R1 "
             + " > ".join(f"{r.R1_mean[m]:.2f}" for m in order)
             + (f"; 95% CIs overlap: {', '.join(overlap)}" if overlap else ""),

@@ -303,6 +303,46 @@ def gap_table(results: pd.DataFrame, reference: str = REFERENCE, bound: str = BO
     return share
 
 
+def against_reference(
+    results: pd.DataFrame, method: str = "ours", reference: str = REFERENCE
+) -> pd.DataFrame:
+    """``method`` against ``reference`` in every cell of grids A and B (a cell both hold counts
+    once), with the measured quantities behind a difference in TT: means over training seeds of
+    SR, the trials left unsolved (all seeds), TT and its difference in %, t_a, and the per-robot
+    ``wait`` (s at an object that does not move) and ``switches`` (away from undelivered
+    objects). Empty without both methods or without the diagnostics in ``results``."""
+    columns = ["SR", "TT", "t_a", "wait", "switches"]
+    rows = results[results["grid"].isin(["A", "B"]) & results["method"].isin([method, reference])]
+    if not {method, reference} <= set(rows["method"]) or not set(columns) <= set(rows.columns):
+        return pd.DataFrame()
+    keys = ["N", "M", "P"]
+    rows = rows.drop_duplicates([*keys, "method", "seed"])
+    mean = rows.groupby([*keys, "method"], sort=False)[columns].mean().unstack("method")
+    unsolved = (
+        ((1 - rows["SR"]) * rows["trials"])
+        .round()
+        .groupby([rows[k] for k in keys] + [rows["method"]], sort=False)
+        .sum()
+        .unstack("method")
+    )
+    table = pd.DataFrame(
+        {
+            f"SR {method}": mean[("SR", method)],
+            f"SR {reference}": mean[("SR", reference)],
+            f"unsolved {method}": unsolved[method].astype(int),
+            f"TT {method}": mean[("TT", method)],
+            f"TT {reference}": mean[("TT", reference)],
+            "dTT (%)": 100 * (mean[("TT", method)] / mean[("TT", reference)] - 1),
+            **{
+                f"{c} {m}": mean[(c, m)]
+                for c in ("t_a", "wait", "switches")
+                for m in (method, reference)
+            },
+        }
+    )
+    return table.reset_index()
+
+
 def scale_table(results: pd.DataFrame, grid: str = "C") -> pd.DataFrame:
     """SR, TT (s) and wall time (s) of each method in each cell of ``grid``: means over training
     seeds (``wall_s``: mtorch-eval's time for the whole cell, every method and seed batched
@@ -338,6 +378,11 @@ def write_stats(
         paired = paired_table(trials)
         if len(paired):
             paths += _write(out_dir, "paired", paired, _paired_text(paired), PAIRED_CAPTION)
+    versus = against_reference(results)
+    if len(versus):
+        paths += _write(
+            out_dir, "ours_vs_nearest_one", versus, _versus_text(versus), VERSUS_CAPTION
+        )
     if (results["grid"] == "C").any():
         scale = scale_table(results, "C")
         text = scale.reset_index().astype({"P": float})
@@ -364,6 +409,41 @@ PAIRED_CAPTION = (
     "dSR: SR - SR_nearest_one with Newcombe's 95% interval for paired proportions, p from "
     "McNemar's exact test. Learned methods: one row per training seed."
 )
+VERSUS_CAPTION = (
+    "Ours / Nearest-one in each cell of grids A and B, and what is measured behind the "
+    "difference: SR and TT (mean over training seeds), the trials Ours left unsolved (all seeds "
+    "together), dTT = TT_ours / TT_nearest_one - 1; over the successful trials, t_a (s during "
+    "which two or more objects move at once), wait (s a robot spends at its selected object "
+    "while that object does not move: waiting for help) and switches (changes of a robot's "
+    "selection away from an object still undelivered), per robot."
+)
+
+
+def _versus_text(versus: pd.DataFrame) -> pd.DataFrame:
+    """:func:`against_reference` compactly: the cell in one column, each measure as one
+    "ours / nearest_one" column (SR and switches with 2 decimals, times with 1)."""
+    method, reference = (c.split(" ", 1)[1] for c in versus.columns[3:5])
+
+    def pair(name: str, digits: int) -> list[str]:
+        return [
+            "--" if pd.isna(a) and pd.isna(b) else f"{a:.{digits}f} / {b:.{digits}f}"
+            for a, b in zip(versus[f"{name} {method}"], versus[f"{name} {reference}"], strict=True)
+        ]
+
+    return pd.DataFrame(
+        {
+            "N, M, P": [f"{n}, {m}, {p:g}" for n, m, p in zip(versus.N, versus.M, versus.P)],
+            "SR": pair("SR", 2),
+            "unsolved": versus[f"unsolved {method}"].astype(str),
+            "TT (s)": pair("TT", 1),
+            "dTT": versus["dTT (%)"].map(lambda v: "--" if pd.isna(v) else f"{v:+.1f}%"),
+            "t_a (s)": pair("t_a", 1),
+            "wait (s)": pair("wait", 1),
+            "switches": pair("switches", 2),
+        }
+    )
+
+
 SCALE_CAPTION = (
     "Grid C, large teams (actors trained at N=3, M=6): SR, TT (s, successful trials) and t_a, "
     "mean over training seeds, and the wall time (s) of the cell: all its methods and seeds "
