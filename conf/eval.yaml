@@ -10,6 +10,7 @@ defaults:
   - env: transport
   - method@method_defs.ours: ours
   - method@method_defs.ours_es: ours_es
+  - method@method_defs.ours_mappo_es: ours_mappo_es
   - method@method_defs.local: local
   - method@method_defs.nocom: nocom
   - method@method_defs.nodynamics: nodynamics

@@ -177,7 +177,45 @@ class EvalConfig:
 
 
 @dataclass
-class AlgoConfig:
+class ESPhase:
+    """The evolution-strategies phase that may follow an algorithm's own (MADDPG's, PPO's):
+    fine-tuning of the actor on the evaluation objective (mtorch/algos/es.py) [ours]."""
+
+    es_iterations: int = 0
+    """Iterations of evolution-strategies fine-tuning after the algorithm's own phase
+    (mtorch/algos/es.py) [ours]; 0 skips the phase."""
+    es_frames: int = 0
+    """Frames (scenario steps) the ES phase may roll: it ends after the iteration that reaches
+    them, if that comes before es_iterations; 0: no limit. With it every method stops at the same
+    training budget, whatever the length of its trials."""
+    es_pairs: int = 6
+    """Antithetic pairs of parameter perturbations per ES iteration."""
+    es_sigma: float = 0.003
+    """Std of the ES perturbation of every actor parameter."""
+    es_lr: float = 5e-4
+    """Adam learning rate of the ES phase."""
+    es_trials: int = 300
+    """Fresh trials at the training cell that every perturbed actor of one ES iteration rolls."""
+    es_failure_time: float = 1500.0
+    """Cost (s) of a failed trial in the ES objective, the mean completion time."""
+    es_eval_every: int = 5
+    """ES iterations between held-out evaluations (which choose best.pt)."""
+
+
+    def _check_es(self) -> None:
+        for name in ("es_pairs", "es_trials", "es_eval_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")
+        for name in ("es_iterations", "es_frames"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
+        for name in ("es_sigma", "es_lr", "es_failure_time"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be > 0")
+
+
+@dataclass
+class AlgoConfig(ESPhase):
     """MADDPG from torchrl parts. Starting point: the study's settings (SPEC §2)."""
 
     name: str = "maddpg"
@@ -244,26 +282,6 @@ class AlgoConfig:
     critic_warmup_frames: int = 0
     """Frames during which only the critic is updated (lets it learn the warm-started policy's
     value before its gradient steers the actor)."""
-    es_iterations: int = 0
-    """Iterations of evolution-strategies fine-tuning after MADDPG (mtorch/algos/es.py) [ours]; 0 skips
-    the phase."""
-    es_frames: int = 0
-    """Frames (scenario steps) the ES phase may roll: it ends after the iteration that reaches
-    them, if that comes before es_iterations; 0: no limit. With it every method stops at the same
-    training budget, whatever the length of its trials."""
-    es_pairs: int = 6
-    """Antithetic pairs of parameter perturbations per ES iteration."""
-    es_sigma: float = 0.003
-    """Std of the ES perturbation of every actor parameter."""
-    es_lr: float = 5e-4
-    """Adam learning rate of the ES phase."""
-    es_trials: int = 300
-    """Fresh trials at the training cell that every perturbed actor of one ES iteration rolls."""
-    es_failure_time: float = 1500.0
-    """Cost (s) of a failed trial in the ES objective, the mean completion time."""
-    es_eval_every: int = 5
-    """ES iterations between held-out evaluations (which choose best.pt)."""
-
     def __post_init__(self) -> None:
         positive = (
             "num_envs",
@@ -274,17 +292,12 @@ class AlgoConfig:
             "num_cells",
             "anneal_frames",
             "n_steps",
-            "es_pairs",
-            "es_trials",
-            "es_eval_every",
         )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")
         for name in (
             "total_frames",
-            "es_iterations",
-            "es_frames",
             "init_random_frames",
             "updates_per_batch",
             "warm_start_frames",
@@ -294,9 +307,7 @@ class AlgoConfig:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
-        for name in ("es_sigma", "es_lr", "es_failure_time"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"algo.{name}={getattr(self, name)!r} must be > 0")
+        self._check_es()
         if not 0 <= self.action_margin <= 1:
             raise ValueError(f"algo.action_margin={self.action_margin!r} must be in [0, 1]")
         if not 0 <= self.gamma <= 1:
@@ -328,7 +339,7 @@ class AlgoConfig:
 
 
 @dataclass
-class PPOConfig:
+class PPOConfig(ESPhase):
     """MAPPO / IPPO from torchrl parts (mtorch/algos/ppo.py): the structured policy trained
     on-policy from scratch, with no expert anywhere in it [ours]."""
 
@@ -382,6 +393,7 @@ class PPOConfig:
     def __post_init__(self) -> None:
         if self.name not in ("mappo", "ippo"):
             raise ValueError(f"algo.name={self.name!r} must be mappo or ippo")
+        self._check_es()
         for name in ("num_envs", "rollout_steps", "epochs", "minibatch_size", "depth"):
             if getattr(self, name) < 1:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 1")

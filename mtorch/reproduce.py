@@ -29,7 +29,7 @@ from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write, atomic_write_text, removed_if_left_empty
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
-RECIPES = ["ours_es"]  # learned methods named for a recipe other than the run's algorithm
+RECIPES = ["ours_es", "ours_mappo_es"]  # learned methods named for a recipe, not the algorithm
 ALL_METHODS = [
     *LEARNED,
     *RECIPES,

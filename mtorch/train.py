@@ -346,9 +346,12 @@ def save_checkpoint(ckpt_dir: Path, cfg: TrainConfig, env, learner, counters: di
 
 def load_checkpoint(path: Path, cfg: TrainConfig) -> dict:
     """``last.pt`` of a run to resume, checked: loadable without running code, written with the
-    same resolved config (but for ``RESUMABLE_CHANGES``), and its buffer complete."""
+    same resolved config (but for ``RESUMABLE_CHANGES``, and every ``algo.es_*`` setting while
+    the ES phase has not begun: a finished run may gain one), and its buffer complete."""
     saved = _load(path, cfg.device)
     differ = _config_changes(saved.get("config", {}), plain_config(cfg))
+    if not (path.parent / ES_STATE).is_file():
+        differ = {k: v for k, v in differ.items() if not k.startswith("algo.es_")}
     if differ:
         detail = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in differ.items())
         raise ValueError(

@@ -20,6 +20,7 @@ EXPECTED_METHODS = {
     # name: (policy, global_comm, observe_priorities, priority_dynamics)
     "ours": ("learned", True, True, True),
     "ours_es": ("learned", True, True, True),
+    "ours_mappo_es": ("learned", True, True, True),
     "local": ("learned", False, True, True),
     "nocom": ("learned", False, False, True),
     "nodynamics": ("learned", False, False, False),

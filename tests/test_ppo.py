@@ -9,6 +9,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
+from test_train import actor_params
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.algos import ppo
@@ -208,3 +209,18 @@ def test_stored_log_prob_matches_the_distribution():
     dist = actor.get_dist(td)
     assert torch.allclose(dist.log_prob(td.get(env.action_key)), td.get(LOG_PROB))
     assert isinstance(td, TensorDict)
+
+
+def test_an_es_phase_after_mappo_moves_the_actor_and_resumes_exactly(tmp_path):
+    """MAPPO then ES in one run equals MAPPO alone, then resumed with the ES phase added."""
+    es = ["algo.es_iterations=2", "algo.es_trials=3", "algo.es_pairs=2", "algo.es_eval_every=1"]
+    metrics = train(compose_ppo(es), tmp_path / "straight")
+    assert metrics["es/iterations"] == 2 and metrics["es/frames"] > 0
+    train(compose_ppo([]), tmp_path / "added")
+    mappo = actor_params(tmp_path / "added" / "checkpoints" / "actor.pt")
+    train(compose_ppo([*es, "resume=true"]), tmp_path / "added")
+    straight = actor_params(tmp_path / "straight" / "checkpoints" / "actor.pt")
+    added = actor_params(tmp_path / "added" / "checkpoints" / "actor.pt")
+    assert any(not torch.equal(mappo[k], straight[k]) for k in mappo)  # ES moved the actor
+    for key in straight:
+        assert torch.equal(straight[key], added[key]), key

@@ -21,10 +21,12 @@ template: |-
     mtorch-train method=ours algo=es                       # the recipe of ours_es
     mtorch-train algo.total_frames=65536 algo.num_envs=64  # MAPPO (the default), minutes
     mtorch-train method=ours resume=true                   # continue an interrupted run
+                                                           # (+ algo.es_iterations=25: add
+                                                           # an ES phase to a finished one)
     mtorch-train -m +sweep=train                           # every learned method x 3 seeds
 
   == Config groups (group=option) ==
-    method          ours, ours_es, local, nocom, nodynamics (the learned methods)
+    method          ours, ours_es, ours_mappo_es, local, nocom, nodynamics (learned methods)
     algo            mappo (the default), ippo (from scratch); es, maddpg, maddpg_bc,
                     maddpg_handset
     env             transport
