@@ -201,7 +201,6 @@ class ESPhase:
     es_eval_every: int = 5
     """ES iterations between held-out evaluations (which choose best.pt)."""
 
-
     def _check_es(self) -> None:
         for name in ("es_pairs", "es_trials", "es_eval_every"):
             if getattr(self, name) < 1:
@@ -282,6 +281,7 @@ class AlgoConfig(ESPhase):
     critic_warmup_frames: int = 0
     """Frames during which only the critic is updated (lets it learn the warm-started policy's
     value before its gradient steers the actor)."""
+
     def __post_init__(self) -> None:
         positive = (
             "num_envs",

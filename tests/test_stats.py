@@ -202,6 +202,9 @@ def test_against_reference_counts_each_cell_once_with_its_diagnostics():
     assert row["SR ours"] == pytest.approx(0.99) and row["unsolved ours"] == 2
     assert row["dTT (%)"] == pytest.approx(5.0) and row["wait ours"] == 25.0
     assert row["wait nearest_one"] == 10.0
+    from mtorch.eval.report import aggregate  # the report's means over seeds give the same
+
+    pd.testing.assert_frame_equal(against_reference(aggregate(results)), table, check_dtype=False)
     assert against_reference(results.drop(columns="wait")).empty  # results that predate it
     assert against_reference(results[results.method != "ours"]).empty
 

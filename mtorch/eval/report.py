@@ -556,7 +556,24 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
             ]
     lines += ["**The study's claims against these results**", ""]
     lines += claims(agg, returns, short=True)
+    versus = stats.against_reference(agg)
+    if len(versus):
+        lines += [
+            "",
+            "**Ours / Nearest-one, cell by cell, and what is measured behind the gap**",
+            "",
+        ]
+        lines += textwrap.wrap(VERSUS_NOTE, width=100, break_on_hyphens=False) + [""]
+        text = stats.versus_text(versus)
+        lines.append(text.to_markdown(index=False, disable_numparse=True))
     return "\n".join(lines).rstrip() + "\n"
+
+
+VERSUS_NOTE = (
+    "unsolved: trials Ours left unsolved, all seeds; over the solved trials, t_a: s with two or "
+    "more objects moving; wait: s a robot spends at its object while it does not move; "
+    "switches: changes of a robot's selection away from an undelivered object."
+)
 
 
 def _wrap(number: int, text: str) -> list[str]:

@@ -310,21 +310,19 @@ def against_reference(
     once), with the measured quantities behind a difference in TT: means over training seeds of
     SR, the trials left unsolved (all seeds), TT and its difference in %, t_a, and the per-robot
     ``wait`` (s at an object that does not move) and ``switches`` (away from undelivered
-    objects). Empty without both methods or without the diagnostics in ``results``."""
+    objects). ``results`` are mtorch-eval's rows, or the report's means over seeds (with a
+    ``seeds`` column). Empty without both methods or without the diagnostics."""
     columns = ["SR", "TT", "t_a", "wait", "switches"]
     rows = results[results["grid"].isin(["A", "B"]) & results["method"].isin([method, reference])]
     if not {method, reference} <= set(rows["method"]) or not set(columns) <= set(rows.columns):
         return pd.DataFrame()
     keys = ["N", "M", "P"]
-    rows = rows.drop_duplicates([*keys, "method", "seed"])
+    rows = rows.drop_duplicates([*keys, "method", *(["seed"] if "seed" in rows else [])])
+    seeds = rows["seeds"].clip(lower=1) if "seeds" in rows else 1  # means over seeds: x seeds
+    lost = ((1 - rows["SR"]) * rows["trials"] * seeds).round()
+    by = [rows[k] for k in (*keys, "method")]
+    unsolved = lost.groupby(by, sort=False).sum().unstack("method")
     mean = rows.groupby([*keys, "method"], sort=False)[columns].mean().unstack("method")
-    unsolved = (
-        ((1 - rows["SR"]) * rows["trials"])
-        .round()
-        .groupby([rows[k] for k in keys] + [rows["method"]], sort=False)
-        .sum()
-        .unstack("method")
-    )
     table = pd.DataFrame(
         {
             f"SR {method}": mean[("SR", method)],
@@ -380,9 +378,7 @@ def write_stats(
             paths += _write(out_dir, "paired", paired, _paired_text(paired), PAIRED_CAPTION)
     versus = against_reference(results)
     if len(versus):
-        paths += _write(
-            out_dir, "ours_vs_nearest_one", versus, _versus_text(versus), VERSUS_CAPTION
-        )
+        paths += _write(out_dir, "ours_vs_nearest_one", versus, versus_text(versus), VERSUS_CAPTION)
     if (results["grid"] == "C").any():
         scale = scale_table(results, "C")
         text = scale.reset_index().astype({"P": float})
@@ -419,7 +415,7 @@ VERSUS_CAPTION = (
 )
 
 
-def _versus_text(versus: pd.DataFrame) -> pd.DataFrame:
+def versus_text(versus: pd.DataFrame) -> pd.DataFrame:
     """:func:`against_reference` compactly: the cell in one column, each measure as one
     "ours / nearest_one" column (SR and switches with 2 decimals, times with 1)."""
     method, reference = (c.split(" ", 1)[1] for c in versus.columns[3:5])
