@@ -10,6 +10,8 @@ defaults:
   - override hydra/job_logging: stdout
   - _self_
 
+eval_trials: 200  # the published recipe's held-out trials per evaluation
+
 # One folder per algorithm, method and seed, so runs of different recipes never mix;
 # mtorch-eval checkpoint_dir=outputs/train/<algo> reads them. Hydra writes nothing into it
 # (train() writes config.yaml once the config is valid) and logs to the console only.

@@ -6,3 +6,4 @@ defaults:
   - ppo_schema
   - _self_
 name: mappo
+total_frames: 5079040  # the published budget (310 batches); the study's 3e7: preset=paper

@@ -7,10 +7,10 @@ template: |-
   ${hydra.help.header}
 
   Trains the shared actor of one learned method (ours, local, nocom or nodynamics) on the
-  training cell (N=3 robots, M=6 objects, P=0.5) with the chosen algorithm (by default MAPPO
-  from scratch, the published recipe, at the study's 3e7 frames; it prints its projected wall
-  time after the first batch), evaluates it on
-  held-out trials as it goes and keeps the best actor. It writes into its run folder,
+  training cell (N=3 robots, M=6 objects, P=0.5) with the chosen algorithm (by default the
+  published recipe: MAPPO from scratch, 5,079,040 frames, 200 held-out trials per evaluation;
+  algo.total_frames=30000000 is the study's budget; it prints its projected wall time after the
+  first batch), evaluates it on held-out trials as it goes and keeps the best actor. It writes into its run folder,
   outputs/train/<algo>/<method>/seed<k>/ (printed at the start): config.yaml, the metrics under
   train/scalars/, checkpoints/last.pt (exact resume), checkpoints/actor.pt (final actor) and
   checkpoints/best.pt (best held-out actor). Overrides are key=value; the fields are documented
