@@ -559,3 +559,28 @@ def test_claim_4_reports_95_percent_intervals_over_seeds(agg, spread):
     # 4.303 x 1 / sqrt(3) = 2.5 > 0.5: neighbours overlap; 4.303 x 0.1 / sqrt(3) = 0.25 does not
     assert ("95% intervals overlap for ours vs local" in fourth) == (spread == 1.0)
     assert ("every neighbouring pair separated at 95%" in fourth) == (spread == 0.1)
+
+
+def test_convergence_says_which_curves_are_still_rising():
+    from mtorch.eval.training import convergence
+
+    frames = [1e6, 2e6, 3e6, 4e6, 5e6]
+    shapes = {  # method: (SR at each evaluation, TT at each evaluation)
+        "flat": ([0.99] * 5, [165.0, 164.0, 166.0, 165.5, 165.2]),
+        "rising": ([0.3, 0.3, 0.3, 0.35, 0.5], [140.0] * 5),
+        "faster": ([0.8] * 5, [170.0, 169.0, 168.0, 165.0, 160.0]),
+    }
+    rows = [
+        {"method": m, "seed": seed, "metric": metric, "frames": f, "value": v}
+        for m, (sr, tt) in shapes.items()
+        for seed in (0, 1)
+        for metric, values in (("eval/SR", sr), ("eval/TT", tt))
+        for f, v in zip(frames, values, strict=True)
+    ]
+    table = convergence(pd.DataFrame(rows)).set_index("method")
+    assert (table["from_frames"] == 3e6).all() and (table["to_frames"] == 5e6).all()
+    assert table["verdict"].to_dict() == {
+        "flat": "flat",
+        "rising": "still improving",
+        "faster": "still improving",
+    }

@@ -23,7 +23,7 @@ import pandas as pd
 from mtorch.eval import figures, stats
 from mtorch.eval.stats import ci_halfwidth, t_quantile  # noqa: F401 (re-exported)
 from mtorch.eval.tables import write_results
-from mtorch.eval.training import PHASE_COLUMNS, final_returns
+from mtorch.eval.training import PHASE_COLUMNS, convergence, final_returns
 from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
@@ -421,6 +421,9 @@ def write_report(
                 returns.to_markdown(index=False, floatfmt=".2f") + "\n",
             )
         )
+    flat = convergence(curves) if curves is not None else pd.DataFrame()
+    if len(flat):
+        paths += stats.write_table(out_dir, "convergence", flat, CONVERGENCE_CAPTION)
     if episode is not None:
         paths += figures.trajectories(episode, fig_dir)
         paths += figures.priorities(episode, fig_dir)
@@ -469,7 +472,7 @@ STUDY_METHODS = ("ours", "local", "nocom", "nodynamics", "nearest", "one", "near
 SUMMARY_LEAVES_OUT = ("handset",)
 """Methods the README's summary leaves to docs/results.md (the hand-set action `handset`, which
 eager_handset supersedes), to keep it short."""
-STATS_TABLES = ("ours_vs_nearest_one", "oracle_gap", "paired", "grid_c_scale")
+STATS_TABLES = ("ours_vs_nearest_one", "convergence", "oracle_gap", "paired", "grid_c_scale")
 """The tables of :func:`~mtorch.eval.stats.write_stats` that the results page shows when a
 report has them (``<name>.md``)."""
 README_BEGIN = "<!-- results:begin -->"
@@ -569,6 +572,11 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
     return "\n".join(lines).rstrip() + "\n"
 
 
+CONVERGENCE_CAPTION = (
+    "Convergence at this budget: each method's held-out SR and TT (means over training seeds) at "
+    "the last evaluation before the final 30% of its frames and at the end. Still improving: SR "
+    "rose by more than 0.02, or held and TT fell by more than 1%; else flat."
+)
 VERSUS_NOTE = (
     "unsolved: trials Ours left unsolved, all seeds; over the solved trials, t_a: s with two or "
     "more objects moving; wait: s a robot spends at its object while it does not move; "

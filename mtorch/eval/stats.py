@@ -493,6 +493,19 @@ def _paired_text(paired: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+def write_table(out_dir: Path, name: str, table: pd.DataFrame, caption: str) -> list[Path]:
+    """A plain table as ``<name>.csv|md|tex`` with ``caption``: floats with 3 significant
+    decimals at most, frames as integers."""
+    text = table.copy()
+    for column in text.columns:
+        if pd.api.types.is_float_dtype(text[column]):
+            digits = 0 if "frames" in column else 1 if column.startswith("TT") else 3
+            text[column] = text[column].map(
+                lambda v, d=digits: "--" if pd.isna(v) else f"{v:.{d}f}"
+            )
+    return _write(out_dir, name, table, text.astype(str), caption)
+
+
 def _write(
     out_dir: Path,
     name: str,

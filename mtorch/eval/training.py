@@ -167,3 +167,39 @@ def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
 
 CLAIM_ORDER = ("ours", "local", "nocom", "nodynamics")
 """The learned methods in the order of the study's training claim (R1, R2 decreasing)."""
+
+
+def convergence(
+    curves: pd.DataFrame, tail: float = 0.3, sr_gain: float = 0.02, tt_gain: float = 0.01
+) -> pd.DataFrame:
+    """Whether each method's held-out curve is flat over the last ``tail`` of its frames: the
+    held-out SR and TT, means over seeds, at the last evaluation before that tail and at the
+    end. "still improving" when SR rose by more than ``sr_gain``, or SR held within it and TT
+    fell by more than ``tt_gain`` (a fraction); else "flat" (the method has converged at this
+    budget, by this rule)."""
+    held_out = curves[curves["metric"].isin(["eval/SR", "eval/TT"])]
+    rows = []
+    for method, group in held_out.groupby("method", sort=False):
+        mean = group.groupby(["metric", "frames"])["value"].mean()
+        sr, tt = mean["eval/SR"], mean.get("eval/TT")
+        end = sr.index.max()
+        before = sr.index[sr.index <= (1 - tail) * end]
+        if tt is None or before.empty:
+            continue
+        start = before.max()
+        d_sr, d_tt = sr[end] - sr[start], tt[end] / tt[start] - 1
+        improving = d_sr > sr_gain or (abs(d_sr) <= sr_gain and d_tt < -tt_gain)
+        rows.append(
+            {
+                "method": method,
+                "seeds": group["seed"].nunique(),
+                "from_frames": start,
+                "to_frames": end,
+                "SR_from": sr[start],
+                "SR_to": sr[end],
+                "TT_from": tt[start],
+                "TT_to": tt[end],
+                "verdict": "still improving" if improving else "flat",
+            }
+        )
+    return pd.DataFrame(rows)
