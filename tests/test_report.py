@@ -569,6 +569,7 @@ def test_convergence_says_which_curves_are_still_rising():
         "flat": ([0.99] * 5, [165.0, 164.0, 166.0, 165.5, 165.2]),
         "rising": ([0.3, 0.3, 0.3, 0.35, 0.5], [140.0] * 5),
         "faster": ([0.8] * 5, [170.0, 169.0, 168.0, 165.0, 160.0]),
+        "worse": ([0.99, 0.99, 0.99, 0.97, 0.93], [165.0] * 5),
     }
     rows = [
         {"method": m, "seed": seed, "metric": metric, "frames": f, "value": v}
@@ -583,4 +584,5 @@ def test_convergence_says_which_curves_are_still_rising():
         "flat": "flat",
         "rising": "still improving",
         "faster": "still improving",
+        "worse": "falling",
     }

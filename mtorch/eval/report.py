@@ -561,12 +561,7 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
     lines += claims(agg, returns, short=True)
     versus = stats.against_reference(agg)
     if len(versus):
-        lines += [
-            "",
-            "**Ours / Nearest-one, cell by cell, and what is measured behind the gap**",
-            "",
-        ]
-        lines += textwrap.wrap(VERSUS_NOTE, width=100, break_on_hyphens=False) + [""]
+        lines += ["", f"**Ours / Nearest-one per cell** ({VERSUS_NOTE})", ""]
         text = stats.versus_text(versus)
         lines.append(text.to_markdown(index=False, disable_numparse=True))
     return "\n".join(lines).rstrip() + "\n"
@@ -575,13 +570,10 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
 CONVERGENCE_CAPTION = (
     "Convergence at this budget: each method's held-out SR and TT (means over training seeds) at "
     "the last evaluation before the final 30% of its frames and at the end. Still improving: SR "
-    "rose by more than 0.02, or held and TT fell by more than 1%; else flat."
+    "rose by more than 0.02, or held and TT fell by more than 1%; falling: the mirror case; "
+    "else flat (converged at this budget)."
 )
-VERSUS_NOTE = (
-    "unsolved: trials Ours left unsolved, all seeds; over the solved trials, t_a: s with two or "
-    "more objects moving; wait: s a robot spends at its object while it does not move; "
-    "switches: changes of a robot's selection away from an undelivered object."
-)
+VERSUS_NOTE = "lost: unsolved trials, all seeds; [the measures](docs/results.md)"
 
 
 def _wrap(number: int, text: str) -> list[str]:

@@ -407,7 +407,7 @@ PAIRED_CAPTION = (
 )
 VERSUS_CAPTION = (
     "Ours / Nearest-one in each cell of grids A and B, and what is measured behind the "
-    "difference: SR and TT (mean over training seeds), the trials Ours left unsolved (all seeds "
+    "difference: SR and TT (mean over training seeds), lost: the trials Ours left unsolved (all seeds "
     "together), dTT = TT_ours / TT_nearest_one - 1; over the successful trials, t_a (s during "
     "which two or more objects move at once), wait (s a robot spends at its selected object "
     "while that object does not move: waiting for help) and switches (changes of a robot's "
@@ -417,12 +417,12 @@ VERSUS_CAPTION = (
 
 def versus_text(versus: pd.DataFrame) -> pd.DataFrame:
     """:func:`against_reference` compactly: the cell in one column, each measure as one
-    "ours / nearest_one" column (SR and switches with 2 decimals, times with 1)."""
+    "ours/nearest_one" column (SR and switches with 2 decimals, TT and t_a with 1, wait with 0)."""
     method, reference = (c.split(" ", 1)[1] for c in versus.columns[3:5])
 
     def pair(name: str, digits: int) -> list[str]:
         return [
-            "--" if pd.isna(a) and pd.isna(b) else f"{a:.{digits}f} / {b:.{digits}f}"
+            "--" if pd.isna(a) and pd.isna(b) else f"{a:.{digits}f}/{b:.{digits}f}"
             for a, b in zip(versus[f"{name} {method}"], versus[f"{name} {reference}"], strict=True)
         ]
 
@@ -430,11 +430,11 @@ def versus_text(versus: pd.DataFrame) -> pd.DataFrame:
         {
             "N, M, P": [f"{n}, {m}, {p:g}" for n, m, p in zip(versus.N, versus.M, versus.P)],
             "SR": pair("SR", 2),
-            "unsolved": versus[f"unsolved {method}"].astype(str),
+            "lost": versus[f"unsolved {method}"].astype(str),
             "TT (s)": pair("TT", 1),
             "dTT": versus["dTT (%)"].map(lambda v: "--" if pd.isna(v) else f"{v:+.1f}%"),
             "t_a (s)": pair("t_a", 1),
-            "wait (s)": pair("wait", 1),
+            "wait (s)": pair("wait", 0),
             "switches": pair("switches", 2),
         }
     )

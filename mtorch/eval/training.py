@@ -175,8 +175,8 @@ def convergence(
     """Whether each method's held-out curve is flat over the last ``tail`` of its frames: the
     held-out SR and TT, means over seeds, at the last evaluation before that tail and at the
     end. "still improving" when SR rose by more than ``sr_gain``, or SR held within it and TT
-    fell by more than ``tt_gain`` (a fraction); else "flat" (the method has converged at this
-    budget, by this rule)."""
+    fell by more than ``tt_gain`` (a fraction); "falling" in the mirror case (SR fell, or held
+    while TT rose); else "flat" (converged at this budget, by this rule)."""
     held_out = curves[curves["metric"].isin(["eval/SR", "eval/TT"])]
     rows = []
     for method, group in held_out.groupby("method", sort=False):
@@ -188,7 +188,14 @@ def convergence(
             continue
         start = before.max()
         d_sr, d_tt = sr[end] - sr[start], tt[end] / tt[start] - 1
-        improving = d_sr > sr_gain or (abs(d_sr) <= sr_gain and d_tt < -tt_gain)
+        held = abs(d_sr) <= sr_gain
+        verdict = (
+            "still improving"
+            if d_sr > sr_gain or (held and d_tt < -tt_gain)
+            else "falling"
+            if d_sr < -sr_gain or (held and d_tt > tt_gain)
+            else "flat"
+        )
         rows.append(
             {
                 "method": method,
@@ -199,7 +206,7 @@ def convergence(
                 "SR_to": sr[end],
                 "TT_from": tt[start],
                 "TT_to": tt[end],
-                "verdict": "still improving" if improving else "flat",
+                "verdict": verdict,
             }
         )
     return pd.DataFrame(rows)

@@ -41,6 +41,13 @@ method_defs:
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0
+  ours_mappo_es:
+    name: ours_mappo_es
+    policy: learned
+    global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
   local:
     name: local
     policy: learned
@@ -154,7 +161,7 @@ train_seeds:
 - 0
 - 1
 - 2
-checkpoint_dir: outputs/reproduce/reference/train
+checkpoint_dir: /work/main/outputs/reproduce/reference/train
 device: cpu
 threads: 1
 jobs: 2

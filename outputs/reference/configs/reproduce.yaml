@@ -3,24 +3,31 @@ methods:
 - local
 - nocom
 - nodynamics
+- ours_es
 seeds:
 - 0
 - 1
 - 2
-algo: es
+algo: mappo
 train_overrides:
-- eval_trials=1000
+- algo.total_frames=5079040
+- eval_trials=200
 eval_methods:
 - ours
 - local
 - nocom
 - nodynamics
+- ours_es
+- ours_mappo_es
 - nearest
 - one
 - nearest_one
 - handset
 - eager_handset
+- oracle
 eval_overrides:
+- per_trial=true
 - trials=100
+- +grid@grids.C=c
 jobs: 2
-publish: null
+publish: outputs/reference

@@ -34,6 +34,14 @@ method:
   priority_dynamics: false
   stuck_threshold: 1.0
 algo:
+  es_iterations: 0
+  es_frames: 0
+  es_pairs: 6
+  es_sigma: 0.003
+  es_lr: 0.0005
+  es_trials: 300
+  es_failure_time: 1500.0
+  es_eval_every: 5
   name: mappo
   num_envs: 256
   rollout_steps: 64

@@ -64,6 +64,6 @@ eval_trials: 200
 eval_horizon: 600
 eval_seed: 1000003
 checkpoint_every: 1000000
-resume: false
+resume: true
 progress: false
 threads: 1
