@@ -704,7 +704,7 @@ def claims(
             wide_all = _cells_of(agg).pivot_table(index=key, columns="method", values="TT")
             wide_all = wide_all.reindex(columns=sorted(set(agg["method"])))
             expert = int((wide_all["ours"] < wide_all["eager_handset"]).sum())
-            details += f" (faster than its cloning expert eager_handset in {expert})"
+            details += f" (faster than our hand-set rule eager_handset in {expert})"
         found[3] = (
             verdict,
             details,
@@ -725,7 +725,8 @@ def claims(
                 for c in ("R1", "R2")
             )
         ]
-        details = f"R1 {r1} (95% CI over seeds); R2 in the {'same' if ordered else 'other'} order"
+        r2_ordered = bool((r["R2_mean"].diff().dropna() < 0).all())
+        details = f"R1 {r1} (95% CI over seeds); R2 {'in the same order' if r2_ordered else 'out of order'}"
         if overlap:
             details += f"; 95% intervals overlap for {', '.join(overlap)}"
         elif ordered:
