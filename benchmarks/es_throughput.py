@@ -33,8 +33,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from mtorch.algos.es import EvolutionStrategies, PopulationPolicy, repeated_trials
-    from mtorch.eval.evaluate import run_trials
+    from mtorch.algos.es import EvolutionStrategies, repeated_trials
+    from mtorch.eval.evaluate import Population, run_trials
     from mtorch.modules.actor import load_actor
 
     register_configs()
@@ -55,7 +55,7 @@ def main() -> None:
     start = time.perf_counter()
     for member in range(2 * algo.es_pairs):
         env = repeated_trials(env_cfg, algo.es_trials, 1, seed=0)
-        run_trials(env, PopulationPolicy(actor, population[member : member + 1]))
+        run_trials(env, Population(actor, population[member : member + 1], [algo.es_trials]))
     sequential = time.perf_counter() - start
 
     print(

@@ -10,12 +10,12 @@ from test_train import actor_params, compose_train
 
 from mtorch.algos.es import (
     EvolutionStrategies,
-    PopulationPolicy,
     rank_gradient,
     repeated_trials,
     trial_costs,
 )
 from mtorch.envs import TransportConfig, TransportEnv
+from mtorch.eval.evaluate import Population
 from mtorch.modules.actor import make_actor
 from mtorch.train import train
 
@@ -32,7 +32,7 @@ def test_population_member_acts_as_the_actor_with_its_parameters():
         [TensorDict.from_module(network(actor)).data, TensorDict.from_module(network(other)).data]
     )
     both = torch.cat([td, td])  # member 0 acts in the first 4 scenarios, member 1 in the next 4
-    action = PopulationPolicy(actor, params)(both.clone()).get(env.action_key)
+    action = Population(actor, params, [4, 4])(both.clone()).get(env.action_key)
     assert torch.allclose(action[:4], actor(td.clone()).get(env.action_key))
     assert torch.allclose(action[4:], other(td.clone()).get(env.action_key))
     assert not torch.allclose(action[:4], action[4:])

@@ -14,37 +14,13 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.envs import TransportConfig, TransportEnv
-from mtorch.eval.evaluate import run_trials
-from mtorch.modules.actor import OBS, PARAM
+from mtorch.eval.evaluate import Population, run_trials
 
 TRIAL_SEED = 5_000_000  # ES trial seeds start here: far from the held-out and test seeds
-
-
-class PopulationPolicy(TensorDictModuleBase):
-    """The actor with P parameter sets (a TensorDict of batch [P] shaped like the actor's
-    network): set p acts in scenarios [p·T, (p+1)·T) of a batch of P·T scenarios."""
-
-    def __init__(self, actor, params: TensorDictBase) -> None:
-        super().__init__()
-        self.network = actor.module[0].module  # o_i -> the tanh's input
-        self.to_action = actor.module[1]  # the TanhDelta mapping to the action range
-        self.params = params
-        self.in_keys, self.out_keys = [OBS], [PARAM, *actor.out_keys[1:]]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        obs = td.get(OBS).unflatten(0, (self.params.batch_size[0], -1))  # [P, T, N, D]
-
-        def act(params, obs):
-            with params.to_module(self.network):
-                return self.network(obs)
-
-        td.set(PARAM, torch.vmap(act)(self.params, obs).flatten(0, 1))
-        return self.to_action(td)
 
 
 def repeated_trials(
@@ -87,7 +63,7 @@ class EvolutionStrategies:
         """``env_cfg``: the trials' cell and horizon (those of the held-out evaluation)."""
         self.actor, self.algo, self.env_cfg, self.seed = actor, algo, env_cfg, seed
         self.device = device
-        self.network = actor.module[0].module  # what PopulationPolicy perturbs
+        self.network = actor.module[0].module  # what the population perturbs
         self.params = TensorDict.from_module(self.network)  # parameters and buffers
         self.optimiser = torch.optim.Adam(self.network.parameters(), lr=algo.es_lr)
         self.iteration = 0
@@ -119,7 +95,9 @@ class EvolutionStrategies:
         trial_seed = TRIAL_SEED + 1000 * self.seed + self.iteration
         env = repeated_trials(self.env_cfg, algo.es_trials, 2 * pairs, trial_seed, self.device)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            result = run_trials(env, PopulationPolicy(self.actor, population))
+            result = run_trials(
+                env, Population(self.actor, population, [algo.es_trials] * 2 * pairs)
+            )
         cost = trial_costs(result, algo.es_failure_time).view(2 * pairs, -1).mean(-1)
         gradient = rank_gradient(directions, cost, algo.es_sigma)
         for name, p in self.network.named_parameters():

@@ -301,23 +301,29 @@ class BlockPolicy(TensorDictModuleBase):
 
 
 class Population(TensorDictModuleBase):
-    """Actors of one architecture (the training seeds of a learned method) acting as one call on
-    consecutive row groups of a batch, ``counts[s]`` rows for actor ``s``: their networks run
-    ``torch.vmap``-ed over stacked parameters (each group padded to the largest), then the
-    first actor's distribution head maps every row to its action. Equal, bit for bit, to each
-    actor on its own rows (tested), at the per-call cost of one actor."""
+    """Parameter sets of one actor's network (a TensorDict of batch [S]: the training seeds of a
+    learned method, or ES's perturbed actors) acting as one call on consecutive row groups of a
+    batch, ``counts[s]`` rows for set ``s``: the network runs ``torch.vmap``-ed over the sets
+    (each group padded to the largest), then ``actor``'s distribution head maps every row to its
+    action. Equal, bit for bit, to each actor on its own rows (tested), at the per-call cost of
+    one actor."""
 
-    def __init__(self, actors: list[TensorDictModuleBase], counts: list[int]) -> None:
+    def __init__(
+        self, actor: TensorDictModuleBase, params: TensorDictBase, counts: list[int]
+    ) -> None:
         super().__init__()
-        self.network = actors[0].module[0].module  # o_i -> distribution parameters
-        self.obs_key, self.param_key = (
-            actors[0].module[0].in_keys[0],
-            actors[0].module[0].out_keys[0],
-        )
-        self.head = actors[0].module[1]  # distribution parameters -> action
-        self.params = torch.stack([TensorDict.from_module(a.module[0].module) for a in actors])
+        self.network = actor.module[0].module  # o_i -> distribution parameters
+        self.obs_key, self.param_key = actor.module[0].in_keys[0], actor.module[0].out_keys[0]
+        self.head = actor.module[1]  # distribution parameters -> action
+        self.params = params
         self.counts = list(counts)
-        self.in_keys, self.out_keys = list(actors[0].in_keys), list(actors[0].out_keys)
+        self.in_keys, self.out_keys = list(actor.in_keys), list(actor.out_keys)
+
+    @classmethod
+    def of_actors(cls, actors: list[TensorDictModuleBase], counts: list[int]) -> Population:
+        """The networks' parameters of ``actors`` (one architecture, :meth:`fits`) stacked."""
+        params = torch.stack([TensorDict.from_module(a.module[0].module) for a in actors])
+        return cls(actors[0], params, counts)
 
     @staticmethod
     def fits(actors: list[TensorDictModuleBase]) -> bool:
@@ -337,11 +343,16 @@ class Population(TensorDictModuleBase):
         )
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        groups = td.get(self.obs_key).split(self.counts)  # [counts[s], N, D] each
-        top = max(self.counts)
-        padded = torch.stack(
-            [torch.cat([g, g.new_zeros(top - len(g), *g.shape[1:])]) for g in groups]
-        )
+        obs, top = td.get(self.obs_key), max(self.counts)
+        if min(self.counts) == top:  # equal groups: a view, no padding
+            padded = obs.unflatten(0, (len(self.counts), top))
+        else:
+            padded = torch.stack(
+                [
+                    torch.cat([g, g.new_zeros(top - len(g), *g.shape[1:])])
+                    for g in obs.split(self.counts)
+                ]
+            )
 
         def act(params, obs):
             with params.to_module(self.network):
@@ -586,7 +597,9 @@ def _run_batch(cfg: EvalConfig, batch: Batch) -> tuple[dict[tuple, dict[str, np.
         for name, seeds in zip(batch.names, batch.seeds, strict=True):
             actors = [reusable.get((name, seed)) for seed in seeds]
             if methods[name].policy == "learned" and None not in actors and Population.fits(actors):
-                population = Population(actors, [len(batch.probs) * cfg.trials] * len(seeds))
+                population = Population.of_actors(
+                    actors, [len(batch.probs) * cfg.trials] * len(seeds)
+                )
                 policies = [population if p in actors else p for p in policies]
     policy = BlockPolicy(policies, cfg.trials, streams)
 

@@ -716,7 +716,8 @@ def claims(
     if returns is not None and set(order) <= set(returns["method"]):
         r = returns.set_index("method").loc[order]
         r1 = ", ".join(f"{m} {r.R1_mean[m]:.2f} ± {_ci(r.R1_ci[m])}" for m in order)
-        ordered = all((r[c].diff().dropna() < 0).all() for c in ("R1_mean", "R2_mean"))
+        falls = {c: bool((r[f"{c}_mean"].diff().dropna() < 0).all()) for c in ("R1", "R2")}
+        ordered = falls["R1"] and falls["R2"]
         overlap = [  # neighbours whose 95% intervals of R1 or R2 overlap
             f"{a} vs {b}"
             for a, b in itertools.pairwise(order)
@@ -725,8 +726,7 @@ def claims(
                 for c in ("R1", "R2")
             )
         ]
-        r2_ordered = bool((r["R2_mean"].diff().dropna() < 0).all())
-        details = f"R1 {r1} (95% CI over seeds); R2 {'in the same order' if r2_ordered else 'out of order'}"
+        details = f"R1 {r1} (95% CI over seeds); R2 {'in the same order' if falls['R2'] else 'out of order'}"
         if overlap:
             details += f"; 95% intervals overlap for {', '.join(overlap)}"
         elif ordered:
