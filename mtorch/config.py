@@ -389,6 +389,11 @@ class PPOConfig(ESPhase):
     critic_state: bool = True
     """The value also sees the env state (all priorities, object positions, velocities,
     delivery flags and masses) [ours]; the actor never does."""
+    extra_cells: list[Any] = field(default_factory=list)
+    """Cells [N, M] (or [N, M, P]; P defaults to the env's) trained on beside the env's own, a
+    curriculum over team sizes [ours]: each has num_envs scenarios of its own and its own value,
+    the actor is shared, and every optimiser step takes one minibatch of each. [] trains on the
+    env's cell alone, as the study does. E.g. 'algo.extra_cells=[[6,10]]'."""
 
     def __post_init__(self) -> None:
         if self.name not in ("mappo", "ippo"):
@@ -415,11 +420,39 @@ class PPOConfig(ESPhase):
             raise ValueError(f"algo.activation={self.activation!r} must be tanh or relu")
         if self.gates not in ("bernoulli", "continuous"):
             raise ValueError(f"algo.gates={self.gates!r} must be bernoulli or continuous")
+        for cell in self.extra_cells:
+            numbers = isinstance(cell, typing.Sequence | ListConfig) and all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in cell
+            )
+            if (
+                not numbers
+                or len(cell) not in (2, 3)
+                or any(x < 1 or x != int(x) for x in cell[:2])
+            ):
+                raise ValueError(
+                    f"algo.extra_cells entry {list(cell)!r} must be [N, M] or [N, M, P] "
+                    "with integers N, M >= 1"
+                )
+            if len(cell) == 3 and not 0 <= cell[2] <= 1:
+                raise ValueError(f"algo.extra_cells entry {list(cell)!r}: P must be in [0, 1]")
 
     @property
     def frames_per_batch(self) -> int:
-        """Frames in one collected batch."""
+        """Frames in one collected batch of one cell."""
         return self.num_envs * self.rollout_steps
+
+    def training_cells(self, env: TransportConfig) -> list[TransportConfig]:
+        """``env`` and, after it, ``env`` at each of ``extra_cells``."""
+        extra = [
+            dataclasses.replace(
+                env,
+                n_robots=int(cell[0]),
+                n_objects=int(cell[1]),
+                heavy_prob=float(cell[2]) if len(cell) == 3 else env.heavy_prob,
+            )
+            for cell in self.extra_cells
+        ]
+        return [env, *extra]
 
     def schedule(self, frames: int) -> tuple[float, float]:
         """(learning rate, entropy coefficient) after ``frames`` frames: linear over the budget."""

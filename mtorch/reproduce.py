@@ -29,7 +29,8 @@ from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write, atomic_write_text, removed_if_left_empty
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
-RECIPES = ["ours_es", "ours_mappo_es"]  # learned methods named for a recipe, not the algorithm
+RECIPES = {"ours_es": "es", "ours_mappo_es": "mappo"}
+"""Learned methods named for a recipe, not the algorithm, and the ``algo`` each trains with."""
 ALL_METHODS = [
     *LEARNED,
     *RECIPES,
@@ -67,9 +68,11 @@ class ReproduceConfig:
     seed<k>.pt`` (what mtorch-eval reads by default), the resolved configs and timing.json."""
 
     def __post_init__(self) -> None:
-        unknown = [m for m in self.methods if m not in LEARNED + RECIPES]
+        unknown = [m for m in self.methods if m not in [*LEARNED, *RECIPES]]
         if unknown:
-            raise ValueError(f"methods={unknown}: only learned methods train ({LEARNED + RECIPES})")
+            raise ValueError(
+                f"methods={unknown}: only learned methods train ({[*LEARNED, *RECIPES]})"
+            )
         unknown = [m for m in self.eval_methods if m not in ALL_METHODS]
         if unknown:
             raise ValueError(f"eval_methods={unknown} unknown; known: {ALL_METHODS}")
@@ -93,6 +96,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
 
     start = time.perf_counter()
     runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
+    _check_recipes(cfg, [run for run in runs if not _trained(output_dir / "train", *run)])
     _say(
         f"[1/3] training {len(runs)} runs (algo={cfg.algo}), {cfg.jobs} at a time, logs in "
         f"{output_dir / 'train'}/<method>/seed<k>/stdout.log"
@@ -120,7 +124,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     trained = [
         m
         for m in cfg.eval_methods
-        if m not in LEARNED + RECIPES or (m in cfg.methods and m not in incomplete)
+        if m not in [*LEARNED, *RECIPES] or (m in cfg.methods and m not in incomplete)
     ]
     eval_ok, eval_log = _run(
         [
@@ -185,10 +189,28 @@ def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
     _say(f"published into {dest}")
 
 
+def _trained(root: Path, method: str, seed: int) -> bool:
+    return (root / method / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
+
+
+def _check_recipes(cfg: ReproduceConfig, to_train: list[tuple[str, int]]) -> None:
+    """Refuse to train a recipe method (``RECIPES``) with another recipe than its name says."""
+    es = any(o.startswith("algo.es_iterations=") for o in cfg.train_overrides)
+    for method in sorted({m for m, _ in to_train} & set(RECIPES)):
+        if cfg.algo != RECIPES[method] or (method == "ours_mappo_es" and not es):
+            need = f"algo={RECIPES[method]}"
+            if method == "ours_mappo_es":
+                need += " and an algo.es_iterations=... train override"
+            raise ValueError(
+                f"methods=[{method}] is a recipe of its own and trains with {need}, not "
+                f"algo={cfg.algo} (preset=reference_es reproduces ours_es)"
+            )
+
+
 def _train(cfg: ReproduceConfig, root: Path, method: str, seed: int) -> tuple[bool, Path]:
     run_dir = root / method / f"seed{seed}"
     log = run_dir / "stdout.log"
-    if (run_dir / "checkpoints" / "actor.pt").is_file():
+    if _trained(root, method, seed):
         return True, log
     return _run(
         [

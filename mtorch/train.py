@@ -58,11 +58,19 @@ RESUMABLE_CHANGES = {  # keys a resumed run may change: budgets, cadence and how
 }
 
 
-def make_learner(cfg: TrainConfig, env: TransportEnv):
-    """The algorithm of ``cfg.algo`` (mtorch/algos/), with the actor it trains."""
+def make_learner(cfg: TrainConfig, envs: list[TransportEnv]):
+    """The algorithm of ``cfg.algo`` (mtorch/algos/) on the training cells' ``envs``, with the
+    actor it trains."""
     if isinstance(cfg.algo, PPOConfig):
-        return ppo.PPO(cfg.algo, env, cfg.device)
-    return maddpg.MADDPG(cfg.algo, env, cfg.device)
+        return ppo.PPO(cfg.algo, envs, cfg.device)
+    return maddpg.MADDPG(cfg.algo, envs[0], cfg.device)
+
+
+def training_cells(cfg: TrainConfig) -> list:
+    """The env configs the run trains on: the method's variant of ``cfg.env`` and, with PPO's
+    ``algo.extra_cells``, of the other cells."""
+    env_cfg = cfg.method.env_config(cfg.env)
+    return cfg.algo.training_cells(env_cfg) if isinstance(cfg.algo, PPOConfig) else [env_cfg]
 
 
 def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
@@ -78,12 +86,17 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    env_cfg = cfg.method.env_config(cfg.env)
+    cells = training_cells(cfg)
+    env_cfg = cells[0]
 
     # -- environments and the algorithm --------------------------------------------------------
-    env = TransportEnv(env_cfg, num_envs=cfg.algo.num_envs, device=cfg.device, seed=cfg.seed)
-    learner = make_learner(cfg, env)
+    envs = [  # the study's cell with the run's seed, any extra cell with a seed of its own
+        TransportEnv(cell, num_envs=cfg.algo.num_envs, device=cfg.device, seed=cfg.seed + 7 * i)
+        for i, cell in enumerate(cells)
+    ]
+    learner = make_learner(cfg, envs)
     actor = learner.actor
+    actors = [cell.actor for cell in learner.cells] if hasattr(learner, "cells") else [actor]
 
     # -- resume, or warm start ---------------------------------------------------------------
     counters = {"iterations": 0, "last_eval": 0, "last_checkpoint": 0, "wall_time": 0.0}
@@ -93,7 +106,8 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         learner.load_state_dict(saved["algorithm"])
         if saved.get("buffer"):
             learner.load(ckpt_dir / saved["buffer"])
-        env.restore(_snapshot_from_plain(saved["env"], env))
+        for each, snapshot in zip(envs, [saved["env"], *saved.get("extra_envs", [])], strict=True):
+            each.restore(_snapshot_from_plain(snapshot, each))
         counters = saved["counters"]
         _truncate_logs(output_dir, counters)
     elif hasattr(learner, "warm_start"):
@@ -123,12 +137,12 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     clock = time.perf_counter()
 
     def checkpoint() -> None:
-        save_checkpoint(ckpt_dir, cfg, env, learner, counters)
+        save_checkpoint(ckpt_dir, cfg, envs, learner, counters)
 
     def evaluate(frames: int) -> dict[str, float]:
         if counters.get("evaluated_at") == frames:  # this actor was evaluated already
             return dict(counters["evaluation"])
-        evaluation = _evaluate(actor, cfg, env_cfg)
+        evaluation = _evaluate(actors, cfg, cells)
         counters["evaluated_at"], counters["evaluation"] = frames, evaluation
         for name, value in evaluation.items():
             logger.log_scalar(name, value, step=frames)
@@ -236,7 +250,7 @@ def _evolve(learner, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters
         bar.set_postfix(cost=rolled["es/cost_mean"], refresh=False)
         last = es.iteration == algo.es_iterations or spent()
         if es.iteration % algo.es_eval_every == 0 or last:
-            evaluation = _evaluate(actor, cfg, env_cfg)
+            evaluation = _evaluate([actor], cfg, [env_cfg])
             for name, value in evaluation.items():
                 logger.log_scalar(name, value, step=frames)
             _keep_best(
@@ -246,7 +260,7 @@ def _evolve(learner, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters
         atomic_write(path, lambda tmp, state=state: torch.save(state, tmp))
     bar.close()
     if not evaluation:  # resumed after the last iteration
-        evaluation = _evaluate(actor, cfg, env_cfg)
+        evaluation = _evaluate([actor], cfg, [env_cfg])
     return {**evaluation, "es/iterations": es.iteration, "es/frames": counters.get("es_frames", 0)}
 
 
@@ -256,20 +270,33 @@ def _evolve(learner, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters
 
 
 @torch.no_grad()
-def _evaluate(actor, cfg: TrainConfig, env_cfg) -> dict[str, float]:
-    """SR and TT at the training cell over held-out trials (SPEC §4), with the mean action."""
-    eval_cfg = dataclasses.replace(env_cfg, horizon=cfg.eval_horizon)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        result = evaluate_cell(
-            eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor, cfg.device
-        )
-    return {f"eval/{k}": v for k, v in result.items()}
+def _evaluate(actors: list, cfg: TrainConfig, cells: list) -> dict[str, float]:
+    """SR and TT over held-out trials (SPEC §4), with the mean action, at each training cell
+    (``actors[i]`` acts in ``cells[i]``): ``eval/…`` at the first, ``eval/<N>x<M>/…`` at the
+    others, and with several cells ``select/SR``, ``select/TT``, their means, which choose
+    ``best.pt``."""
+    evaluation = {}
+    for index, (actor, cell) in enumerate(zip(actors, cells, strict=True)):
+        eval_cfg = dataclasses.replace(cell, horizon=cfg.eval_horizon)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            result = evaluate_cell(
+                eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor, cfg.device
+            )
+        prefix = "eval/" if index == 0 else f"eval/{cell.n_robots}x{cell.n_objects}/"
+        evaluation.update({prefix + k: v for k, v in result.items()})
+    if len(cells) > 1:
+        names = ["eval/"] + [f"eval/{c.n_robots}x{c.n_objects}/" for c in cells[1:]]
+        for metric in ("SR", "TT"):
+            values = [evaluation[name + metric] for name in names]
+            evaluation[f"select/{metric}"] = sum(values) / len(values)  # NaN if one has NaN
+    return evaluation
 
 
 def _keep_best(evaluation: dict, counters: dict, frames: int, path: Path, learner, cfg, env_cfg):
     """Save the actor to ``path`` when ``evaluation`` beats the best so far (``_better``)."""
     if _better(evaluation, counters.get("best")):
         counters["best"] = {
+            **{k: v for k, v in evaluation.items() if k.startswith("select/")},
             "eval/SR": evaluation["eval/SR"],
             "eval/TT": evaluation["eval/TT"],
             "frames": frames,
@@ -279,13 +306,15 @@ def _keep_best(evaluation: dict, counters: dict, frames: int, path: Path, learne
 
 
 def _better(evaluation: dict, best: dict | None) -> bool:
-    """Model selection on the held-out evaluation trials: higher SR, then lower TT."""
+    """Model selection on the held-out evaluation trials: higher SR, then lower TT (their means
+    over the training cells, ``select/…``, when there are several)."""
     if best is None:
         return True
-    tt, best_tt = evaluation["eval/TT"], best["eval/TT"]
+    key = "select/" if "select/SR" in evaluation else "eval/"
+    tt, best_tt = evaluation[key + "TT"], best[key + "TT"]
     tt = math.inf if math.isnan(tt) else tt
     best_tt = math.inf if math.isnan(best_tt) else best_tt
-    return (evaluation["eval/SR"], -tt) > (best["eval/SR"], -best_tt)
+    return (evaluation[key + "SR"], -tt) > (best[key + "SR"], -best_tt)
 
 
 # --------------------------------------------------------------------------------------------
@@ -317,7 +346,7 @@ def save_actor(path: Path, actor, architecture: dict, cfg: TrainConfig, env_cfg)
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
-def save_checkpoint(ckpt_dir: Path, cfg: TrainConfig, env, learner, counters: dict) -> None:
+def save_checkpoint(ckpt_dir: Path, cfg: TrainConfig, envs, learner, counters: dict) -> None:
     """Everything a resumed run needs to continue exactly. A learner with a replay buffer
     writes it into a new folder ``buffer-<frames>`` first; ``last.pt``, written atomically
     after it, names that folder and the sizes of its files; only then are older buffer folders
@@ -330,9 +359,10 @@ def save_checkpoint(ckpt_dir: Path, cfg: TrainConfig, env, learner, counters: di
         learner.dump(ckpt_dir / buffer)
         crash_point("checkpoint.buffer")  # the new buffer is written, last.pt does not name it
     payload = {
-        **actor_payload(learner.actor, learner.architecture, cfg, env.cfg),
+        **actor_payload(learner.actor, learner.architecture, cfg, envs[0].cfg),
         "algorithm": learner.state_dict(),
-        "env": _snapshot_to_plain(env.snapshot()),
+        "env": _snapshot_to_plain(envs[0].snapshot()),
+        "extra_envs": [_snapshot_to_plain(env.snapshot()) for env in envs[1:]],
         "counters": dict(counters),
         "rng": torch.get_rng_state(),
         "buffer": buffer,

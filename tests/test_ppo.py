@@ -54,7 +54,13 @@ def weights(path) -> dict[str, torch.Tensor]:
 
 
 @pytest.mark.parametrize(
-    "extra", [[], ["algo=ippo"], ["algo.gates=continuous", "algo.critic_state=true"]]
+    "extra",
+    [
+        [],
+        ["algo=ippo"],
+        ["algo.gates=continuous", "algo.critic_state=true"],
+        ["algo.extra_cells=[[3,4]]"],
+    ],
 )
 def test_resume_is_bit_identical(tmp_path, extra):
     # constant schedules: the interrupted run is shortened by its total_frames, which the
@@ -68,8 +74,9 @@ def test_resume_is_bit_identical(tmp_path, extra):
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
-    assert straight["train/frames"] == resumed["train/frames"] == 96
+    assert straight["train/frames"] == resumed["train/frames"] >= 96
     assert straight["eval/SR"] == resumed["eval/SR"]
+    assert straight.get("eval/3x4/SR") == resumed.get("eval/3x4/SR")
 
 
 def test_metrics_are_finite_and_the_actor_loads_for_another_team(tmp_path):
@@ -78,6 +85,7 @@ def test_metrics_are_finite_and_the_actor_loads_for_another_team(tmp_path):
     for key in ("train/loss_objective", "train/loss_critic", "train/entropy"):
         assert math.isfinite(metrics[key]), key
     assert all(k.split("/")[0] in {"train", "eval", "best", "time"} for k in metrics)
+    assert "select/SR" not in metrics  # one training cell: selection on its own SR and TT
     bigger = cfg.method.env_config(cfg.env, n_robots=5, n_objects=7)
     actor = load_actor(tmp_path / "checkpoints" / "best.pt", bigger)
     env = TransportEnv(bigger, num_envs=3, seed=0)
@@ -90,14 +98,15 @@ def test_loss_decreases_on_a_fixed_batch():
     cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12"])
     torch.manual_seed(0)
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
-    learner = ppo.PPO(cfg.algo, env, "cpu")
+    learner = ppo.PPO(cfg.algo, [env], "cpu")
     learner.start()
-    data = next(learner._batches).reshape(-1)
+    cell = learner.cells[0]
+    data = next(cell.batches).reshape(-1)
     with torch.no_grad():
-        learner.loss.value_estimator(data)
+        cell.loss.value_estimator(data)
 
     def total() -> torch.Tensor:
-        losses = learner.loss(data)
+        losses = cell.loss(data)
         return losses["loss_objective"] + losses["loss_critic"]
 
     before = total().item()
@@ -134,7 +143,7 @@ def test_a_deadlock_costs_return_that_the_value_targets_see(set_state):
     untrained value only at the truncation), so the test reads the return, not the critic."""
     cfg = compose_ppo(["env.n_robots=3", "env.n_objects=2", "env.horizon=120", "algo.gae_lambda=1"])
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=1, seed=0)
-    learner = ppo.PPO(cfg.algo, env, "cpu")
+    learner = ppo.PPO(cfg.algo, [env], "cpu")
     start = {
         "robot_pos": [[[8.2, 5.0], [8.5, 5.3], [1.5, 5.3]]],
         "object_pos": [[[8.5, 5.0], [1.5, 5.0]]],
@@ -155,7 +164,7 @@ def test_a_deadlock_costs_return_that_the_value_targets_see(set_state):
                 td = advance(env, td)
         data = torch.stack(rollout, 1)  # [1, T]
         with torch.no_grad():
-            learner.loss.value_estimator(data)
+            learner.cells[0].loss.value_estimator(data)
         targets.append(data.get("value_target")[0, 0].mean().item())
         ends.append((data.get(("next", "terminated"))[0, -1].item(), data.shape[1]))
     (finished, finished_steps), (deadlocked, deadlocked_steps) = ends
@@ -185,11 +194,42 @@ def test_structured_action_distribution():
         ("algo.gamma=1.5", "algo.gamma=1.5"),
         ("algo.epochs=0", "algo.epochs=0"),
         ("algo.name=vdn", "algo.name='vdn'"),
+        ("algo.extra_cells=[[6]]", r"entry \[6\]"),
+        ("algo.extra_cells=[[6,10,1.5]]", r"entry \[6, 10, 1.5\]"),
+        ("algo.extra_cells=[[6.5,10]]", r"entry \[6.5, 10\]"),
     ],
 )
 def test_bad_ppo_values_fail(override, match):
     with pytest.raises(ValueError, match=match):
         compose_ppo([override])
+
+
+def test_extra_cells_train_one_actor_and_evaluate_every_cell(tmp_path):
+    """A curriculum over team sizes: the N=3 cell's actor is the N=2 actor's parameters
+    themselves, one optimiser step moves both, and every cell is evaluated and selects."""
+    cfg = compose_ppo(["algo.extra_cells=[[3,4,0.25]]"])
+    envs = [
+        TransportEnv(c, num_envs=4, seed=i)
+        for i, c in enumerate(cfg.algo.training_cells(cfg.method.env_config(cfg.env)))
+    ]
+    assert [(e.cfg.n_robots, e.cfg.n_objects, e.cfg.heavy_prob) for e in envs] == [
+        (2, 3, 0.5),
+        (3, 4, 0.25),
+    ]
+    learner = ppo.PPO(cfg.algo, envs, "cpu")
+    small, large = (cell.actor for cell in learner.cells)
+    assert {id(p) for p in small.parameters()} == {id(p) for p in large.parameters()}
+    before = [p.detach().clone() for p in large.parameters()]
+    learner.start()
+    metrics = learner.step()
+    learner.close()
+    assert any(not torch.equal(a, p) for a, p in zip(before, large.parameters()))
+    assert learner.frames == 2 * cfg.algo.frames_per_batch
+    assert math.isfinite(metrics["train/loss_objective"])
+    metrics = train(cfg, tmp_path)
+    for key in ("eval/SR", "eval/3x4/SR", "select/SR", "select/TT", "eval/3x4/TT"):
+        assert key in metrics, key
+    assert metrics["select/SR"] == (metrics["eval/SR"] + metrics["eval/3x4/SR"]) / 2
 
 
 def test_schedules_are_linear_over_the_budget():
@@ -204,7 +244,7 @@ def test_schedules_are_linear_over_the_budget():
 def test_stored_log_prob_matches_the_distribution():
     cfg = compose_ppo([])
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=4, seed=0)
-    actor = ppo.PPO(cfg.algo, env, "cpu").actor
+    actor = ppo.PPO(cfg.algo, [env], "cpu").actor
     td = actor(env.reset())
     dist = actor.get_dist(td)
     assert torch.allclose(dist.log_prob(td.get(env.action_key)), td.get(LOG_PROB))

@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from mtorch.reproduce import ReproduceConfig, reproduce
 
 TINY_TRAIN = [
@@ -103,3 +105,15 @@ def test_cli_rejects_a_bad_method():
         check=False,
     )
     assert result.returncode != 0 and "only learned methods train" in result.stderr
+
+
+def test_a_recipe_method_is_not_trained_by_another_recipe(tmp_path):
+    """ours_es names imitation + ES: training it with MAPPO would publish another recipe under
+    its name, so that is refused before any run starts; an already trained run is only read."""
+    cfg = ReproduceConfig(methods=["ours_es"], seeds=[0], algo="mappo")
+    with pytest.raises(ValueError, match=r"methods=\[ours_es\].*trains with algo=es"):
+        reproduce(cfg, tmp_path)
+    assert not (tmp_path / "train").exists()
+    mixed = ReproduceConfig(methods=["ours_mappo_es"], seeds=[0], algo="mappo")
+    with pytest.raises(ValueError, match="algo.es_iterations"):
+        reproduce(mixed, tmp_path)

@@ -11,11 +11,16 @@ Each iteration, as in the algorithm box of Yu et al. (2022):
    value) or ``IPPOLoss`` (per-robot value): clipped ratio, clipped value targets, entropy bonus,
    advantages standardised per minibatch, the gradient clipped;
 4. the learning rate and the entropy bonus follow linear schedules over the budget.
+
+With ``algo.extra_cells`` the run trains on several cells (team sizes) at once [ours]: each
+cell has its own scenarios, collector, value network and loss; the actor's parameters are one
+set, tied into a wrapper per team size; every optimiser step sums one minibatch of each cell.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import torch
 from torchrl.collectors import Collector
@@ -25,20 +30,46 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 from mtorch.algos.rollout import EpisodeReturns
 from mtorch.config import PPOConfig
 from mtorch.envs import TransportEnv
-from mtorch.modules.policy import LOG_PROB, VALUE, make_stochastic_actor, make_value
+from mtorch.modules.policy import (
+    LOG_PROB,
+    VALUE,
+    make_stochastic_actor,
+    make_value,
+    tie_actor,
+)
 
 LOSSES = {"mappo": MAPPOLoss, "ippo": IPPOLoss}
 
 
-class PPO:
-    """One PPO run's learner and collector; ``step()`` is one iteration (collect, then update).
+@dataclass
+class Cell:
+    """One training cell: its scenarios, the shared actor as it acts there, its value and loss,
+    the returns of its episodes and (after ``start()``) its collector."""
 
-    ``state_dict`` / ``load_state_dict`` hold everything but the env (the driver snapshots it)
-    and the global torch RNG, so that a resumed run continues exactly.
+    env: TransportEnv
+    actor: torch.nn.Module
+    value: torch.nn.Module
+    loss: torch.nn.Module
+    returns: EpisodeReturns
+    batches: object = None
+    collector: Collector | None = None
+
+    @property
+    def name(self) -> str:
+        cfg = self.env.cfg
+        return f"{cfg.n_robots}x{cfg.n_objects}"
+
+
+class PPO:
+    """One PPO run's learner and collectors; ``step()`` is one iteration (collect, then update).
+
+    ``envs``: the training cells' envs, the study's cell first (mtorch/train.py builds them from
+    ``algo.training_cells``). ``state_dict`` / ``load_state_dict`` hold everything but the envs
+    (the driver snapshots them) and the global torch RNG, so that a resumed run continues exactly.
     """
 
-    def __init__(self, algo: PPOConfig, env: TransportEnv, device: str) -> None:
-        self.algo, self.env = algo, env
+    def __init__(self, algo: PPOConfig, envs: list[TransportEnv], device: str) -> None:
+        self.algo, self.env = algo, envs[0]
         self.architecture = {  # what load_actor rebuilds the actor from
             "kind": "stochastic",
             "depth": algo.depth,
@@ -47,9 +78,33 @@ class PPO:
             "activation": algo.activation,
         }
         self.actor = make_stochastic_actor(
-            env, algo.depth, algo.num_cells, algo.gates, algo.activation
+            self.env, algo.depth, algo.num_cells, algo.gates, algo.activation
         ).to(device)
-        self.value = make_value(
+        self.cells = [self._cell(env, device) for env in envs]
+        parameters = dict.fromkeys(p for cell in self.cells for p in cell.loss.parameters())
+        self.parameters = list(parameters)  # the actor's once, then each cell's value
+        self.optimiser = torch.optim.Adam(self.parameters, lr=algo.lr)
+        self.trained_keys = {
+            *self.actor.in_keys,
+            *self.cells[0].value.in_keys,
+            self.env.action_key,
+            LOG_PROB,
+            VALUE,
+            "advantage",
+            "value_target",
+        }
+        self.frames = 0
+        self.timers = {"collect": 0.0, "update": 0.0}
+
+    def _cell(self, env: TransportEnv, device: str) -> Cell:
+        algo = self.algo
+        actor = self.actor
+        if env.cfg.n_robots != self.env.cfg.n_robots:
+            wrapper = make_stochastic_actor(
+                env, algo.depth, algo.num_cells, algo.gates, algo.activation
+            )
+            actor = tie_actor(self.actor, wrapper.to(device))
+        value = make_value(
             env,
             algo.depth,
             algo.num_cells,
@@ -57,9 +112,9 @@ class PPO:
             global_state=algo.critic_state,
             activation=algo.activation,
         ).to(device)
-        self.loss = LOSSES[algo.name](
-            actor_network=self.actor,
-            critic_network=self.value,
+        loss = LOSSES[algo.name](
+            actor_network=actor,
+            critic_network=value,
             clip_epsilon=algo.clip_epsilon,
             clip_value=algo.clip_value,
             entropy_coeff=algo.entropy_coef,
@@ -67,7 +122,7 @@ class PPO:
             loss_critic_type="l2",
             normalize_advantage=algo.normalize_advantage,
         )
-        self.loss.set_keys(
+        loss.set_keys(
             reward=env.reward_key,
             action=env.action_key,
             value=VALUE,
@@ -75,80 +130,84 @@ class PPO:
             done=("agents", "done"),
             terminated=("agents", "terminated"),
         )
-        self.loss.make_value_estimator(ValueEstimators.GAE, gamma=algo.gamma, lmbda=algo.gae_lambda)
-        self.optimiser = torch.optim.Adam(self.loss.parameters(), lr=algo.lr)
-        self.trained_keys = {
-            *self.actor.in_keys,
-            *self.value.in_keys,
-            env.action_key,
-            LOG_PROB,
-            VALUE,
-            "advantage",
-            "value_target",
-        }
-        self.returns = EpisodeReturns(env.num_envs, device)
-        self.frames = 0
-        self.timers = {"collect": 0.0, "update": 0.0}
-        self.collector = None  # built by start(), after the env may have been restored
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=algo.gamma, lmbda=algo.gae_lambda)
+        return Cell(env, actor, value, loss, EpisodeReturns(env.num_envs, device))
+
+    @property
+    def envs(self) -> list[TransportEnv]:
+        return [cell.env for cell in self.cells]
 
     def start(self) -> None:
-        """Build the collector: its first reset continues a restored env."""
+        """Build the collectors: their first reset continues a restored env."""
         remaining = self.algo.total_frames - self.frames
-        self.collector = Collector(
-            self.env,
-            self.actor,
-            frames_per_batch=self.algo.frames_per_batch,
-            total_frames=max(remaining, self.algo.frames_per_batch),
-            device=self.env.device,
-            auto_register_policy_transforms=False,
-        )
-        self._batches = iter(self.collector)
+        for cell in self.cells:
+            cell.collector = Collector(
+                cell.env,
+                cell.actor,
+                frames_per_batch=self.algo.frames_per_batch,
+                total_frames=max(remaining, self.algo.frames_per_batch),
+                device=cell.env.device,
+                auto_register_policy_transforms=False,
+            )
+            cell.batches = iter(cell.collector)
 
     def done(self) -> bool:
         return self.frames >= self.algo.total_frames
 
     def step(self) -> dict[str, float]:
-        """Collect one batch and run the PPO epochs on it. Returns ``train/…`` metrics."""
+        """Collect one batch of every cell and run the PPO epochs on them. Returns ``train/…``
+        metrics: the returns of the first cell's episodes, ``train/<N>x<M>/…`` of the others'."""
         algo = self.algo
         tick = time.perf_counter()
-        data = next(self._batches)  # [num_envs, T]
+        batches = [next(cell.batches) for cell in self.cells]  # each [num_envs, T]
         self.timers["collect"] += time.perf_counter() - tick
         tick = time.perf_counter()
-        stats = self.returns.update(data)
-        self.frames += data.numel()
+        stats = {}
+        for index, (cell, data) in enumerate(zip(self.cells, batches)):
+            prefix = "train/" if index == 0 else f"train/{cell.name}/"
+            cell_stats = cell.returns.update(data)
+            stats.update({prefix + k.removeprefix("train/"): v for k, v in cell_stats.items()})
+            self.frames += data.numel()
         lr, entropy_coef = algo.schedule(self.frames)
         for group in self.optimiser.param_groups:
             group["lr"] = lr
-        self.loss.entropy_coeff.fill_(entropy_coef)
-
-        with torch.no_grad():
-            self.loss.value_estimator(
-                data,
-                params=self.loss.critic_network_params,
-                target_params=self.loss.target_critic_network_params,
-            )
-        # only what the loss reads: minibatch indexing then copies a few tensors, not the env's
-        flat = data.select(*self.trained_keys).reshape(-1)
-        size = min(algo.minibatch_size, flat.numel())
+        flats = []
+        for cell, data in zip(self.cells, batches):
+            cell.loss.entropy_coeff.fill_(entropy_coef)
+            with torch.no_grad():
+                cell.loss.value_estimator(
+                    data,
+                    params=cell.loss.critic_network_params,
+                    target_params=cell.loss.target_critic_network_params,
+                )
+            # only what the loss reads: minibatch indexing then copies a few tensors
+            flats.append(data.select(*self.trained_keys).reshape(-1))
+        count = flats[0].numel()  # every cell has num_envs x rollout_steps transitions
+        size = min(algo.minibatch_size, count)
         sums: dict[str, float] = {}
-        steps = 0
+        steps = terms = 0
         for _ in range(algo.epochs):
-            order = torch.randperm(flat.numel(), device=flat.device)
-            for start in range(0, flat.numel() - size + 1, size):
-                losses = self.loss(flat[order[start : start + size]])
-                total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+            orders = [torch.randperm(count, device=flat.device) for flat in flats]
+            for start in range(0, count - size + 1, size):
+                total = 0.0
+                for cell, flat, order in zip(self.cells, flats, orders):
+                    losses = cell.loss(flat[order[start : start + size]])
+                    total = total + (
+                        losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+                    )
+                    for name in ("loss_objective", "loss_critic", "entropy", "kl_approx"):
+                        sums[name] = sums.get(name, 0.0) + losses[name].mean().item()
+                    terms += 1
                 self.optimiser.zero_grad(set_to_none=True)
                 total.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(
-                    self.loss.parameters(), algo.max_grad_norm
-                )
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.parameters, algo.max_grad_norm)
                 steps += 1
-                for name in ("loss_objective", "loss_critic", "entropy", "kl_approx"):
-                    sums[name] = sums.get(name, 0.0) + losses[name].mean().item()
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + grad_norm.item()
                 self.optimiser.step()
         self.timers["update"] += time.perf_counter() - tick
-        metrics = {f"train/{k}": v / max(steps, 1) for k, v in sums.items()}
+        metrics = {
+            f"train/{k}": v / max(steps if k == "grad_norm" else terms, 1) for k, v in sums.items()
+        }
         metrics.update({"train/lr": lr, "train/entropy_coef": entropy_coef, **stats})
         return metrics
 
@@ -156,19 +215,29 @@ class PPO:
         return {"time/collect_s": self.timers["collect"], "time/update_s": self.timers["update"]}
 
     def close(self) -> None:
-        if self.collector is not None:
-            self.collector.shutdown()
+        for cell in self.cells:
+            if cell.collector is not None:
+                cell.collector.shutdown()
 
     def state_dict(self) -> dict:
+        first, *extra = self.cells
         return {
-            "loss": self.loss.state_dict(),
+            "loss": first.loss.state_dict(),
             "optimiser": self.optimiser.state_dict(),
-            "returns": self.returns.state_dict(),
+            "returns": first.returns.state_dict(),
             "frames": self.frames,
+            "extra_cells": [
+                {"loss": cell.loss.state_dict(), "returns": cell.returns.state_dict()}
+                for cell in extra
+            ],
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
+        first, *extra = self.cells
+        first.loss.load_state_dict(state["loss"])
+        first.returns.load_state_dict(state["returns"])
+        for cell, saved in zip(extra, state.get("extra_cells", []), strict=True):
+            cell.loss.load_state_dict(saved["loss"])
+            cell.returns.load_state_dict(saved["returns"])
         self.optimiser.load_state_dict(state["optimiser"])
-        self.returns.load_state_dict(state["returns"])
         self.frames = state["frames"]

@@ -124,6 +124,16 @@ def make_stochastic_actor(
     )
 
 
+def tie_actor(actor: ProbabilisticActor, wrapper: ProbabilisticActor) -> ProbabilisticActor:
+    """``wrapper`` (the same architecture, built for another team size N) made to use
+    ``actor``'s parameters themselves, not a copy: training either trains both."""
+    nets = [m for m in actor.modules() if isinstance(m, MultiAgentMLP)]
+    wrappers = [m for m in wrapper.modules() if isinstance(m, MultiAgentMLP)]
+    for net, other in zip(nets, wrappers, strict=True):
+        other.params = net.params
+    return wrapper
+
+
 class ValueInput(CriticInput):
     """Per robot: its scaled observation; with global state, followed by the env state of
     ``GLOBAL_STATE`` (every priority, object position, velocity, delivery flag and mass). The
