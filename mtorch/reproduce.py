@@ -29,8 +29,13 @@ from mtorch.config import CONF_DIR, to_typed
 from mtorch.io import atomic_write, atomic_write_text, removed_if_left_empty
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
-RECIPES = {"ours_es": "es", "ours_mappo_es": "mappo"}
-"""Learned methods named for a recipe, not the algorithm, and the ``algo`` each trains with."""
+RECIPES = {
+    "ours_es": ("es", None),
+    "ours_mappo_es": ("mappo", "algo.es_iterations="),
+    "ours_mix": ("mappo", "algo.extra_cells="),
+}
+"""Learned methods named for a recipe, not the algorithm: the ``algo`` each trains with and the
+train override it needs."""
 ALL_METHODS = [
     *LEARNED,
     *RECIPES,
@@ -195,15 +200,15 @@ def _trained(root: Path, method: str, seed: int) -> bool:
 
 def _check_recipes(cfg: ReproduceConfig, to_train: list[tuple[str, int]]) -> None:
     """Refuse to train a recipe method (``RECIPES``) with another recipe than its name says."""
-    es = any(o.startswith("algo.es_iterations=") for o in cfg.train_overrides)
     for method in sorted({m for m, _ in to_train} & set(RECIPES)):
-        if cfg.algo != RECIPES[method] or (method == "ours_mappo_es" and not es):
-            need = f"algo={RECIPES[method]}"
-            if method == "ours_mappo_es":
-                need += " and an algo.es_iterations=... train override"
+        algo, override = RECIPES[method]
+        given = override is None or any(o.startswith(override) for o in cfg.train_overrides)
+        if cfg.algo != algo or not given:
+            need = f"algo={algo}" + (f" and a {override}... train override" if override else "")
             raise ValueError(
                 f"methods=[{method}] is a recipe of its own and trains with {need}, not "
-                f"algo={cfg.algo} (preset=reference_es reproduces ours_es)"
+                f"algo={cfg.algo} with train_overrides={cfg.train_overrides} "
+                "(preset=reference_es reproduces ours_es)"
             )
 
 

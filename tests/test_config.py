@@ -21,6 +21,7 @@ EXPECTED_METHODS = {
     "ours": ("learned", True, True, True),
     "ours_es": ("learned", True, True, True),
     "ours_mappo_es": ("learned", True, True, True),
+    "ours_mix": ("learned", True, True, True),
     "local": ("learned", False, True, True),
     "nocom": ("learned", False, False, True),
     "nodynamics": ("learned", False, False, False),

@@ -517,3 +517,32 @@ def test_the_cli_refuses_a_grid_axis_even_at_its_default_value():
         with pytest.raises(ValueError, match="grids.A"):
             reject_grid_overrides([override])
     reject_grid_overrides(["grids.A.n_robots=[3]", "env.horizon=50", "grid@grids.B=b"])
+
+
+def test_failures_lists_exactly_the_failed_trials_and_a_deadlock_as_a_fixed_point():
+    """Every robot pulls its nearest object and never communicates; every object needs all three
+    robots. A team split between the two objects waits for ever (a fixed point), one that starts
+    together delivers both. The failures table lists exactly the trials evaluate_cell fails."""
+    from test_ppo import Stubborn
+
+    from mtorch.eval.failures import failures
+
+    cfg = TransportConfig(n_robots=3, n_objects=2, heavy_prob=1.0, horizon=120)
+    method = MethodConfig(policy="learned", name="stubborn")
+    policy = Stubborn(cfg.n_neighbours)
+    trials, seed = 24, 11
+    result = evaluate_cell(cfg, method, trials, seed, policy)
+    table = failures(policy, method.env_config(cfg), trials, seed, window=30)
+    assert 0 < len(table) < trials
+    assert len(table) == round(trials * (1 - result["SR"]))
+    assert (table["end"] == "fixed point").all()
+    assert table["groups"].str.count("robots").eq(2).all()  # the team split in two
+    assert (table["last_moved_s"] >= 30).all()
+
+
+def test_failures_cli_rejects_a_bad_cell(capsys):
+    from mtorch.eval.failures import main
+
+    with pytest.raises(SystemExit):
+        main(["missing.pt", "--cell", "3", "6", "1.5"])
+    assert "--cell 3 6 1.5" in capsys.readouterr().err

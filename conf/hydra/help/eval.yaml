@@ -24,8 +24,9 @@ template: |-
     grid@grids.A, grid@grids.B   a, b, c, train_cell ('~grids.B' drops a grid;
                                  +grid@grids.C=c adds grid C, large teams)
     env                          transport
-    methods (a list, not a group): ours, ours_es, ours_mappo_es, local, nocom, nodynamics,
-                                   nearest, one, nearest_one, handset, eager_handset, oracle
+    methods (a list, not a group): ours, ours_es, ours_mappo_es, ours_mix, local, nocom,
+                                   nodynamics, nearest, one, nearest_one, handset,
+                                   eager_handset, oracle
 
   == Frequent keys ==
     trials, seed, jobs, threads, train_seeds, checkpoint_dir, per_trial, device,
