@@ -537,7 +537,7 @@ def test_failures_lists_exactly_the_failed_trials_and_a_deadlock_as_a_fixed_poin
     assert len(table) == round(trials * (1 - result["SR"]))
     assert (table["end"] == "fixed point").all()
     assert table["groups"].str.count("robots").eq(2).all()  # the team split in two
-    assert (table["last_moved_s"] >= 30).all()
+    assert (table["idle_s"] >= 30).all()
 
 
 def test_failures_cli_rejects_a_bad_cell(capsys):

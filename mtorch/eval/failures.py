@@ -6,8 +6,8 @@ Rolls the actor (its mean action) on the trials of one cell that ``evaluate_cell
 same seed, so trial ``k`` is trial ``k`` of a run's held-out evaluation, to the horizon. For each
 trial that did not deliver everything it prints the undelivered objects (index and mass), the
 robots that select each, how many of them stand at it and how many send and listen in the
-last period (d_i, σ_i), how long ago an object last moved, and
-what the trial is doing at the end:
+last period (d_i, σ_i), the seconds since an object last moved (``idle_s``), and what the trial is
+doing at the end:
 
 - ``fixed point``: the state (but its clocks) and the actions equal those of the step before, so
   nothing will ever change: a deadlock that no horizon ends;
@@ -57,7 +57,7 @@ def failures(
     rows = []
     for trial in failed.tolist():  # a report over the failures, not a hot path
         rows.append(_describe(state, env_cfg, trial, int(last_moved[trial]), window, fixed[trial]))
-    return pd.DataFrame(rows, columns=["trial", "left", "groups", "last_moved_s", "end"])
+    return pd.DataFrame(rows, columns=["trial", "left", "groups", "idle_s", "end"])
 
 
 def _state(env: TransportEnv, td) -> dict[str, torch.Tensor]:
