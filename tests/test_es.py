@@ -38,6 +38,25 @@ def test_population_member_acts_as_the_actor_with_its_parameters():
     assert not torch.allclose(action[:4], action[4:])
 
 
+def test_a_population_of_stochastic_actors_acts_as_each_mean_action_without_log_probs():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from mtorch.modules.policy import LOG_PROB, make_stochastic_actor
+
+    env = TransportEnv(TransportConfig(n_robots=2, n_objects=3), num_envs=4, seed=1)
+    actors = [make_stochastic_actor(env, 2, 16) for _ in range(2)]
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        population = Population.of_actors(actors, [4, 4])
+        out = population(torch.cat([td, td]).clone())
+        alone = [actor(td.clone()) for actor in actors]
+    assert LOG_PROB not in population.out_keys and LOG_PROB not in out.keys(True)
+    assert all(LOG_PROB in a.keys(True) for a in alone)  # the actors themselves still write it
+    action = out.get(env.action_key)
+    assert torch.equal(action[:4], alone[0].get(env.action_key))
+    assert torch.equal(action[4:], alone[1].get(env.action_key))
+
+
 def test_es_perturbs_the_parameters_not_the_observation_scaling():
     cfg = compose_train(TINY_ES)
     env_cfg = cfg.method.env_config(cfg.env)

@@ -11,6 +11,7 @@ and seed (tested), at a fraction of the cost: a step of 100 scenarios is mostly 
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import functools
 import hashlib
@@ -314,10 +315,12 @@ class Population(TensorDictModuleBase):
         super().__init__()
         self.network = actor.module[0].module  # o_i -> distribution parameters
         self.obs_key, self.param_key = actor.module[0].in_keys[0], actor.module[0].out_keys[0]
-        self.head = actor.module[1]  # distribution parameters -> action
+        self.head = copy.copy(actor.module[1])  # distribution parameters -> action, and
+        self.head.return_log_prob = False  # not its log-probability, which only training reads
         self.params = params
         self.counts = list(counts)
-        self.in_keys, self.out_keys = list(actor.in_keys), list(actor.out_keys)
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = [k for k in actor.out_keys if k in [self.param_key, *self.head.out_keys]]
 
     @classmethod
     def of_actors(cls, actors: list[TensorDictModuleBase], counts: list[int]) -> Population:
