@@ -1,9 +1,10 @@
-"""``python -m mtorch.eval.failures``: what the trials an actor fails look like at the horizon.
+"""What the trials an actor fails look like at the horizon.
 
     python -m mtorch.eval.failures outputs/reference/checkpoints/ours/seed0.pt --trials 1000
 
-Rolls the actor (its mean action) on the trials of one cell that ``evaluate_cell`` draws for the
-same seed, so trial ``k`` is trial ``k`` of a run's held-out evaluation, to the horizon. For each
+Rolls the actor (its mean action) to the horizon on the trials of one cell that ``evaluate_cell``
+and ``mtorch-eval`` draw for the same number of trials and seed (so ``--trials 1000`` lists the
+trials that ``mtorch-eval ... trials=1000 seed=1000003`` counts as failed). For each
 trial that did not deliver everything it prints the undelivered objects (index and mass), the
 robots that select each, how many of them stand at it and how many send and listen in the
 last period (d_i, σ_i), the seconds since an object last moved (``idle_s``), and what the trial is
@@ -99,20 +100,38 @@ def _describe(state, cfg: TransportConfig, trial: int, last_moved: int, window: 
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].strip("`"))
+    parser = argparse.ArgumentParser(
+        prog="python -m mtorch.eval.failures",
+        description=__doc__.replace("``", "'"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("checkpoint", help="an actor checkpoint (best.pt, actor.pt, seed<k>.pt)")
-    parser.add_argument("--cell", type=float, nargs=3, default=[3, 6, 0.5], metavar=("N", "M", "P"))
-    parser.add_argument("--trials", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=1_000_003, help="trial seed (held-out)")
-    parser.add_argument("--horizon", type=int, default=600)
-    parser.add_argument("--window", type=int, default=50, help="steps without motion: stalled")
+    parser.add_argument(
+        "--cell",
+        type=float,
+        nargs=3,
+        default=[3, 6, 0.5],
+        metavar=("N", "M", "P"),
+        help="the cell (default: the training cell 3 6 0.5)",
+    )
+    parser.add_argument("--trials", type=int, default=1000, help="trials (default 1000)")
+    parser.add_argument(
+        "--seed", type=int, default=1_000_003, help="trial seed (default: the held-out 1000003)"
+    )
+    parser.add_argument("--horizon", type=int, default=600, help="steps (default 600)")
+    parser.add_argument(
+        "--window", type=int, default=50, help="steps without motion that make 'stalled'"
+    )
     args = parser.parse_args(argv)
     n, m, p = args.cell
     if n < 1 or m < 1 or n != int(n) or m != int(m) or not 0 <= p <= 1:
         parser.error(f"--cell {n:g} {m:g} {p:g}: N, M integers >= 1 and P in [0, 1]")
     if args.trials < 1 or args.horizon < 1 or not 0 < args.window <= args.horizon:
         parser.error(f"--trials {args.trials}, --horizon {args.horizon}, --window {args.window}")
-    saved = read_checkpoint(args.checkpoint)
+    try:
+        saved = read_checkpoint(args.checkpoint)
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
     method = MethodConfig(**saved["config"]["method"])
     env_cfg = method.env_config(
         dataclasses.replace(TransportConfig(), n_robots=int(n), n_objects=int(m), heavy_prob=p),
