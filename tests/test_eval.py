@@ -240,9 +240,12 @@ def test_scripted_methods_on_the_training_cell(compose_eval, tmp_path):
 
 
 def test_parallel_jobs_give_the_same_rows(tiny_eval_cfg):
+    """This process and jobs - 1 spawned ones share the batches; the rows do not depend on who
+    ran which."""
     serial = evaluate(tiny_eval_cfg)
-    parallel = evaluate(dataclasses.replace(tiny_eval_cfg, jobs=2))
-    pd.testing.assert_frame_equal(outcomes(serial), outcomes(parallel))
+    for jobs in (2, 3):
+        parallel = evaluate(dataclasses.replace(tiny_eval_cfg, jobs=jobs))
+        pd.testing.assert_frame_equal(outcomes(serial), outcomes(parallel))
 
 
 def test_published_actors_evaluate_out_of_the_box(compose_eval):

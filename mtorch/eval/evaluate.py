@@ -10,6 +10,7 @@ and seed (tested), at a fraction of the cost: a step of 100 scenarios is mostly 
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import copy
 import dataclasses
@@ -17,8 +18,9 @@ import functools
 import hashlib
 import math
 import multiprocessing
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -520,23 +522,16 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
         trials.update(done[0])
         walls[(batch.n, batch.m)] = walls.get((batch.n, batch.m), 0.0) + done[1]
 
-    if cfg.jobs > 1 and len(batches) > 1:
-        context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
-        workers = min(cfg.jobs, len(batches))
-        with ProcessPoolExecutor(
-            workers, mp_context=context, initializer=torch.set_num_threads, initargs=(cfg.threads,)
-        ) as pool:
-            futures = {pool.submit(run, b): b for b in batches}
-            for done in progress(as_completed(futures)):
-                collect(futures[done], done.result())
-    else:
-        threads = torch.get_num_threads()
-        torch.set_num_threads(cfg.threads)
-        try:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        if cfg.jobs > 1 and len(batches) > 1:
+            _run_with_workers(batches, run, collect, min(cfg.jobs, len(batches)) - 1, cfg, progress)
+        else:
             for batch in progress(batches):
                 collect(batch, run(batch))
-        finally:
-            torch.set_num_threads(threads)
+    finally:
+        torch.set_num_threads(threads)
 
     rows, per_trial = [], []
     for grid, spec in cfg.grids.items():
@@ -565,6 +560,41 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
         if cfg.per_trial:
             write_trials(pd.concat(per_trial, ignore_index=True), Path(output_dir))
     return results
+
+
+def _run_with_workers(batches: list[Batch], run, collect, workers: int, cfg: EvalConfig, progress):
+    """Run ``batches`` (longest first) on this process and ``workers`` spawned ones: each takes
+    the next batch when it is free, so this process computes while the others start up."""
+    queue, lock, submitted = collections.deque(batches), threading.Lock(), []
+    bar = progress()
+    context = multiprocessing.get_context("spawn")  # fork is unsafe once torch has threads
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=torch.set_num_threads, initargs=(cfg.threads,)
+    ) as pool:
+
+        def feed(_done=None) -> None:  # one batch in flight per worker, the next when it is done
+            if _done is not None:
+                bar.update()
+            with lock:
+                if not queue:
+                    return
+                batch = queue.popleft()
+                future = pool.submit(run, batch)
+                submitted.append((batch, future))
+            future.add_done_callback(feed)
+
+        for _ in range(workers):
+            feed()
+        while True:
+            with lock:
+                batch = queue.popleft() if queue else None
+            if batch is None:
+                break
+            collect(batch, run(batch))
+            bar.update()
+        for batch, future in submitted:  # every batch is taken: the list is complete
+            collect(batch, future.result())
+    bar.close()
 
 
 def _run_batch(cfg: EvalConfig, batch: Batch) -> tuple[dict[tuple, dict[str, np.ndarray]], float]:
