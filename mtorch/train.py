@@ -276,18 +276,17 @@ def _evaluate(actors: list, cfg: TrainConfig, cells: list) -> dict[str, float]:
     others, and with several cells ``select/SR``, ``select/TT``, their means, which choose
     ``best.pt``."""
     evaluation = {}
-    for index, (actor, cell) in enumerate(zip(actors, cells, strict=True)):
+    prefixes = ["eval/"] + [f"eval/{c.n_robots}x{c.n_objects}/" for c in cells[1:]]
+    for actor, cell, prefix in zip(actors, cells, prefixes, strict=True):
         eval_cfg = dataclasses.replace(cell, horizon=cfg.eval_horizon)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             result = evaluate_cell(
                 eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor, cfg.device
             )
-        prefix = "eval/" if index == 0 else f"eval/{cell.n_robots}x{cell.n_objects}/"
         evaluation.update({prefix + k: v for k, v in result.items()})
     if len(cells) > 1:
-        names = ["eval/"] + [f"eval/{c.n_robots}x{c.n_objects}/" for c in cells[1:]]
         for metric in ("SR", "TT"):
-            values = [evaluation[name + metric] for name in names]
+            values = [evaluation[prefix + metric] for prefix in prefixes]
             evaluation[f"select/{metric}"] = sum(values) / len(values)  # NaN if one has NaN
     return evaluation
 

@@ -28,7 +28,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.config import MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv, advance
-from mtorch.eval.evaluate import CLOCKS
+from mtorch.eval.evaluate import _closed_state, _same_rows
 from mtorch.modules import read_checkpoint
 from mtorch.modules.actor import load_actor
 
@@ -46,33 +46,21 @@ def failures(
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(env_cfg.horizon):
             td = env.step(actor(td))
-            moved = env.snapshot()["state"]["moved"].any(-1)
+            moved = td.get(("next", "objects", "velocity")).ne(0).flatten(1).any(-1)
             last_moved = torch.where(moved, float(step + 1), last_moved)
             if td.get(("next", "done")).all():
                 break
-            before, after = after, _state(env, td)
             td = advance(env, td)
+            before, after = after, _closed_state(env, td, actor)
     state = env.snapshot()["state"]
     failed = (~state["delivered"].all(-1)).nonzero().squeeze(-1)
-    fixed = _same(before, after) if before is not None else torch.zeros(trials, dtype=torch.bool)
+    fixed = (
+        _same_rows(before, after) if before is not None else torch.zeros(trials, dtype=torch.bool)
+    )
     rows = []
     for trial in failed.tolist():  # a report over the failures, not a hot path
         rows.append(_describe(state, env_cfg, trial, int(last_moved[trial]), window, fixed[trial]))
     return pd.DataFrame(rows, columns=["trial", "left", "groups", "idle_s", "end"])
-
-
-def _state(env: TransportEnv, td) -> dict[str, torch.Tensor]:
-    state = env.snapshot()["state"].exclude(*CLOCKS)
-    out = {k: v.clone() for k, v in state.items(True, True)}
-    out["action"] = td.get(env.action_key).clone()
-    return out
-
-
-def _same(a: dict, b: dict) -> torch.Tensor:
-    same = torch.ones(len(a["action"]), dtype=torch.bool)
-    for key, value in a.items():
-        same &= (value == b[key]).reshape(len(same), -1).all(-1)
-    return same
 
 
 def _describe(state, cfg: TransportConfig, trial: int, last_moved: int, window: int, fixed):
