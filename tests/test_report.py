@@ -586,3 +586,37 @@ def test_convergence_says_which_curves_are_still_rising():
         "faster": "still improving",
         "worse": "falling",
     }
+
+
+def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
+    """``python -m mtorch.eval.training RUNS --out DIR``: each seed's final R1/R2 (the last 10%
+    of its points), claim 4's table over seeds, convergence, and the files of the report."""
+    from mtorch.eval import training
+
+    for method, base in (("ours", 5.0), ("local", 4.0)):
+        for seed in (0, 1):
+            scalars = tmp_path / "runs" / method / f"seed{seed}" / "train" / "scalars"
+            for metric, values in (
+                ("train/R1", [base - 1] * 10 + [base + seed]),  # only the last point counts
+                ("train/R2", [4 * base] * 11),
+                ("eval/SR", [0.5] * 8 + [0.9] * 3),
+                ("eval/TT", [150.0] * 11),
+            ):
+                (scalars / metric).parent.mkdir(parents=True, exist_ok=True)
+                (scalars / f"{metric}.csv").write_text(
+                    "".join(f"{1000 * (i + 1)},{v}\n" for i, v in enumerate(values))
+                )
+    training.main([str(tmp_path / "runs"), "--out", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    per_seed = training.seed_returns(training.read_curves(tmp_path / "runs", phases=False))
+    assert per_seed.set_index(["method", "seed"]).R1.to_dict() == {
+        ("local", 0): 4.0,
+        ("local", 1): 5.0,
+        ("ours", 0): 5.0,
+        ("ours", 1): 6.0,
+    }
+    assert "5.50 ±" in out and "still improving" in out  # ours' mean; SR 0.5 -> 0.9
+    for name in ("training_returns.md", "convergence.md", "figures/training_curves.png"):
+        assert (tmp_path / "out" / name).is_file()
+    with pytest.raises(SystemExit, match="no training runs"):
+        training.main([str(tmp_path / "out" / "figures")])

@@ -395,35 +395,7 @@ def write_report(
     if "B" in grids:
         paths += figures.sr_tt_vs_p(agg, fig_dir)
     if curves is not None and len(curves):
-        paths.append(
-            atomic_write(
-                out_dir / "training_curves.csv", lambda tmp: curves.to_csv(tmp, index=False)
-            )
-        )
-        if phases is not None and len(phases):
-            paths.append(
-                atomic_write(
-                    out_dir / "training_phases.csv", lambda tmp: phases.to_csv(tmp, index=False)
-                )
-            )
-        paths += figures.training_curves(curves, fig_dir, phases=phases)
-    if _has_returns(curves):
-        returns = final_returns(curves)
-        paths.append(
-            atomic_write(
-                out_dir / "training_returns.csv",
-                lambda tmp: returns.to_csv(tmp, index=False, float_format="%.4g"),
-            )
-        )
-        paths.append(
-            atomic_write_text(
-                out_dir / "training_returns.md",
-                returns.to_markdown(index=False, floatfmt=".2f") + "\n",
-            )
-        )
-    flat = convergence(curves) if curves is not None else pd.DataFrame()
-    if len(flat):
-        paths += stats.write_table(out_dir, "convergence", flat, CONVERGENCE_CAPTION)
+        paths += write_training(curves, out_dir, phases)
     if episode is not None:
         paths += figures.trajectories(episode, fig_dir)
         paths += figures.priorities(episode, fig_dir)
@@ -439,6 +411,43 @@ def write_report(
         )
     )
     return {str(path.relative_to(out_dir)): path for path in paths}
+
+
+def write_training(
+    curves: pd.DataFrame, out_dir: Path, phases: pd.DataFrame | None = None
+) -> list[Path]:
+    """The training part of a report, from tidy ``curves`` (and their ``phases``): the curves as
+    ``training_curves.csv`` (and ``training_phases.csv``), their figure under ``figures/``, the
+    final returns ``training_returns.csv|md`` (claim 4) and ``convergence.csv|md|tex``."""
+    out_dir = Path(out_dir)
+    paths = [
+        atomic_write(out_dir / "training_curves.csv", lambda tmp: curves.to_csv(tmp, index=False))
+    ]
+    if phases is not None and len(phases):
+        paths.append(
+            atomic_write(
+                out_dir / "training_phases.csv", lambda tmp: phases.to_csv(tmp, index=False)
+            )
+        )
+    paths += figures.training_curves(curves, out_dir / "figures", phases=phases)
+    if _has_returns(curves):
+        returns = final_returns(curves)
+        paths.append(
+            atomic_write(
+                out_dir / "training_returns.csv",
+                lambda tmp: returns.to_csv(tmp, index=False, float_format="%.4g"),
+            )
+        )
+        paths.append(
+            atomic_write_text(
+                out_dir / "training_returns.md",
+                returns.to_markdown(index=False, floatfmt=".2f") + "\n",
+            )
+        )
+    flat = convergence(curves)
+    if len(flat):
+        paths += stats.write_table(out_dir, "convergence", flat, CONVERGENCE_CAPTION)
+    return paths
 
 
 def _aggregate_markdown(agg: pd.DataFrame) -> str:

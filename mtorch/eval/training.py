@@ -142,12 +142,9 @@ def published_phases(config_dir: str | Path, curves: pd.DataFrame) -> pd.DataFra
     return pd.DataFrame(rows, columns=PHASE_COLUMNS)
 
 
-def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
-    """Per method: R1 and R2 averaged over the last ``tail`` of each run's logged points, then
-    the mean, standard deviation and 95% Student t half-width (``_ci``) over seeds. Rows in the
-    order of the study's claim (Ours, Local, No-com, No-dynamics), other methods after."""
-    from mtorch.eval.stats import ci_halfwidth
-
+def seed_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
+    """Per method and seed: R1 and R2 averaged over the last ``tail`` of the run's logged points
+    (at least one), as columns ``R1`` and ``R2``."""
     train = curves[curves.metric.isin(["train/R1", "train/R2"])]
 
     def last(group: pd.DataFrame) -> float:
@@ -155,9 +152,20 @@ def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
         return group.sort_values("frames").value.tail(n).mean()
 
     per_seed = train.groupby(["method", "metric", "seed"]).apply(last, include_groups=False)
+    table = per_seed.unstack("metric").rename(columns=lambda m: m.split("/")[1])
+    return table[["R1", "R2"]].reset_index().rename_axis(columns=None)
+
+
+def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
+    """Per method: :func:`seed_returns`, then the mean, standard deviation and 95% Student t
+    half-width over seeds. Rows in the order of the study's claim (Ours, Local, No-com,
+    No-dynamics), other methods after."""
+    from mtorch.eval.stats import ci_halfwidth
+
+    per_seed = seed_returns(curves, tail)
     stats = ["mean", "std", ("ci", ci_halfwidth), "count"]
-    summary = per_seed.groupby(["method", "metric"]).agg(stats).unstack("metric")
-    summary.columns = [f"{metric.split('/')[1]}_{stat}" for stat, metric in summary.columns]
+    summary = per_seed.groupby("method")[["R1", "R2"]].agg(stats)
+    summary.columns = [f"{metric}_{stat}" for metric, stat in summary.columns]
     summary = summary.rename(columns={"R1_count": "seeds"}).drop(columns="R2_count")
     order = [m for m in CLAIM_ORDER if m in summary.index]
     summary = summary.loc[order + [m for m in summary.index if m not in order]]
@@ -210,3 +218,46 @@ def convergence(
             }
         )
     return pd.DataFrame(rows)
+
+
+def parser():
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m mtorch.eval.training",
+        description="Claim 4 and convergence of a folder of training runs (<method>/seed<k>, "
+        "for example continued runs): each seed's final R1 and R2, their mean and 95%% CI over "
+        "seeds, and whether each method's held-out SR/TT is flat over the last 30%% of frames.",
+    )
+    parser.add_argument("runs", type=Path, help="folder holding <method>/seed<k> run folders")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="also write training_curves.csv, training_returns.csv|md, convergence.csv|md|tex "
+        "and figures/training_curves.png|pdf there",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
+    if not args.runs.is_dir():
+        raise SystemExit(f"python -m mtorch.eval.training: no such folder: {args.runs}")
+    try:
+        curves = read_curves(args.runs, phases=False)
+    except FileNotFoundError as error:
+        raise SystemExit(f"python -m mtorch.eval.training: {error}") from None
+    from mtorch.eval.report import returns_markdown
+
+    print(seed_returns(curves).to_markdown(index=False, floatfmt=".2f"), end="\n\n")
+    print(returns_markdown(final_returns(curves)), end="\n\n")
+    print(convergence(curves).to_markdown(index=False, floatfmt=".3g"))
+    if args.out is not None:
+        from mtorch.eval.report import write_training
+
+        for path in write_training(curves, args.out):
+            print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
