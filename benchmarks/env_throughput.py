@@ -8,6 +8,7 @@ num_envs = 8192, (N, M) = (6, 10), measured side by side in the same run.
     python benchmarks/env_throughput.py                        # 1, 64, 1024, 8192 scenarios
     python benchmarks/env_throughput.py --num-envs 8192 --baseline-rev c46af1e --rounds 3
     python benchmarks/env_throughput.py --num-envs 8192 --compile   # inductor kernels
+    python benchmarks/env_throughput.py --num-envs 8192 --fused --baseline-rev c46af1e  # numba
     python benchmarks/env_throughput.py --scaling docs/figures/env_scaling.png
 
 ``--baseline-rev REV`` checks REV out into a temporary ``git worktree`` and measures it in a
@@ -64,7 +65,7 @@ def _peak_rss_mib() -> float:
 @torch.no_grad()
 def measure(args: argparse.Namespace, num_envs: int, n: int, m: int) -> dict[str, float]:
     """Time ``args.steps`` env steps of ``num_envs`` scenarios after ``args.warmup`` untimed ones
-    (the first of which compiles, with ``--compile``). Imports the env of whatever code is first
+    (the first of which compiles, with ``--compile`` or ``--fused``). Imports the env of whatever code is first
     on the path, so the same function measures a baseline checkout."""
     from torchrl.envs.utils import step_mdp
 
@@ -72,6 +73,7 @@ def measure(args: argparse.Namespace, num_envs: int, n: int, m: int) -> dict[str
 
     device = torch.device(args.device)
     options = {"compile_kernels": True} if args.compile else {}
+    options.update({"fused_kernel": True} if args.fused else {})
     cfg = TransportConfig(
         n_robots=n,
         n_objects=m,
@@ -148,9 +150,10 @@ HEADER = (
 
 
 def _child(
-    args: argparse.Namespace, pythonpath: Path, num_envs: int, n: int, m: int, compile_: bool
+    args: argparse.Namespace, pythonpath: Path, num_envs: int, n: int, m: int, kernels: bool
 ):
-    """``measure`` in a fresh process that imports mtorch from ``pythonpath``."""
+    """``measure`` in a fresh process that imports mtorch from ``pythonpath``; ``kernels``: with
+    the kernel options (``--compile``, ``--fused``) of ``args``, which a baseline may lack."""
     command = [
         sys.executable,
         str(Path(__file__).resolve()),
@@ -163,7 +166,9 @@ def _child(
         f"--device={args.device}",
         f"--action-mode={args.action_mode}",
         f"--threads={args.threads}",
-    ] + (["--compile"] if compile_ else [])
+    ]
+    if kernels:
+        command += ["--compile"] * args.compile + ["--fused"] * args.fused
     env = dict(os.environ, PYTHONPATH=str(pythonpath))
     out = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
     if out.returncode:
@@ -189,10 +194,9 @@ def side_by_side(args: argparse.Namespace) -> None:
             results = {"baseline": [], "current": []}
             for round_ in range(args.rounds):
                 for name, path in (("baseline", tree), ("current", ROOT)):
-                    compile_ = args.compile and name == "current"
                     for num_envs in args.num_envs:
                         for n, m in args.sizes:
-                            r = _child(args, path, num_envs, n, m, compile_)
+                            r = _child(args, path, num_envs, n, m, name == "current")
                             results[name].append(r)
                             print(_row(r, f"{name[:4]}#{round_ + 1}"), flush=True)
         finally:
@@ -231,16 +235,16 @@ def scaling(args: argparse.Namespace) -> None:
         data = json.loads(path.with_suffix(".json").read_text())
     else:
         data = {"num_envs": [], "size": [], "load": os.getloadavg()[0]}
-        data.update(threads=args.threads, compiled=args.compile)
+        data.update(threads=args.threads, compiled=args.compile, fused=args.fused)
         for num_envs in SCALING_NUM_ENVS:
-            data["num_envs"].append(_child(args, ROOT, num_envs, 6, 10, args.compile))
+            data["num_envs"].append(_child(args, ROOT, num_envs, 6, 10, True))
             print(_row(data["num_envs"][-1]), flush=True)
         for n, m in SCALING_SIZES:
-            data["size"].append(_child(args, ROOT, TARGET_NUM_ENVS, n, m, args.compile))
+            data["size"].append(_child(args, ROOT, TARGET_NUM_ENVS, n, m, True))
             print(_row(data["size"][-1]), flush=True)
         data["load"] = (data["load"] + os.getloadavg()[0]) / 2
         path.with_suffix(".json").write_text(json.dumps(data, indent=1))
-    mode = "compiled" if data["compiled"] else "eager"
+    mode = "fused" if data.get("fused") else "compiled" if data["compiled"] else "eager"
     title = (
         f"TransportEnv, {mode}, {data['threads']} thread(s), mean load average "
         f"{data['load']:.1f} on {os.cpu_count()} cores"
@@ -304,6 +308,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu", help='"cpu" or "cuda[:i]"')
     parser.add_argument("--action-mode", default="priority", choices=["priority", "select"])
     parser.add_argument("--compile", action="store_true", help="env.compile_kernels=true")
+    parser.add_argument("--fused", action="store_true", help="env.fused_kernel=true (numba)")
     parser.add_argument("--baseline-rev", help="also measure this git revision, side by side")
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of the baseline")
     parser.add_argument("--scaling", metavar="PNG", help="measure the scaling sweep, plot it here")
@@ -323,6 +328,7 @@ def main() -> None:
 
     print(
         f"TransportEnv action_mode={args.action_mode}, compile={args.compile}, "
+        f"fused={args.fused}, "
         f"device={args.device}, threads={args.threads}, torch {torch.__version__}"
     )
     print(

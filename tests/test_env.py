@@ -3,6 +3,7 @@ seeding, and every vectorised kernel against a plain per-scenario loop."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -648,6 +649,7 @@ def test_parallel_env_workers_without_set_seed_differ(tiny_cfg):
         ({"goal_center": [5.0, 5.0, 1.0]}, r"env.goal_center=\[5.0, 5.0, 1.0\] must be"),
         ({"light_mass": 4.0}, "env.light_mass=4.0 must not exceed heavy_mass=3.0"),
         ({"global_comm": 1}, "env.global_comm=1 must be true or false"),
+        ({"fused_kernel": "yes"}, "env.fused_kernel='yes' must be true or false"),
     ],
 )
 def test_bad_config_values_are_rejected_by_name(changes, match):
@@ -1255,3 +1257,55 @@ def test_compiled_observation_is_bit_identical(random_actions, next_step):
 
     for a, b in zip(rollout(False), rollout(True)):
         assert all(torch.equal(a.get(k), b.get(k)) for k in a.keys(True, True))
+
+
+# --------------------------------------------------------------------------------------------
+# The fused (numba) kernel: the same model to float tolerance
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+@pytest.mark.parametrize(("n", "m", "k"), [(3, 6, 2), (6, 10, 2), (2, 1, 3)])
+def test_fused_kernel_steps_like_the_torch_kernels(variant, n, m, k, random_actions):
+    """From the same state and action, every output of a fused step equals the torch step's:
+    integers and flags exactly, floats to 2e-6 (the priority sums run in another order); and a
+    reset observes alike. 80 steps of a 40-step horizon, so deliveries and resets occur."""
+    cfg = TransportConfig(n_robots=n, n_objects=m, n_neighbours=k, horizon=40, **VARIANTS[variant])
+    torch_env = TransportEnv(cfg, num_envs=64, seed=5)
+    fused_env = TransportEnv(dataclasses.replace(cfg, fused_kernel=True), num_envs=64, seed=5)
+    td, g = torch_env.reset(), torch.Generator().manual_seed(0)
+    assert_close(fused_env.reset(), td)  # the same seed: the same scenarios, observed alike
+    delivered = 0
+    for _ in range(80):
+        fused_env._state = torch_env._state.clone()
+        if cfg.action_mode == "select":  # each robot's nearest object: random ones deliver none
+            td.set(torch_env.action_key, torch_env._state["object_index"][..., :1].clone())
+        else:
+            td.update(random_actions(torch_env, g))
+        fused = fused_env.step(td.clone())
+        td, following = torch_env.step_and_maybe_reset(td)  # done scenarios start again
+        assert_close(fused, td)
+        delivered += int(td.get(("next", "info", "r1")).sum())
+        td = following
+    assert delivered > 0
+    check_env_specs(fused_env)
+
+
+def test_fused_kernel_is_cpu_only():
+    with pytest.raises(
+        ValueError, match="fused_kernel=true runs on the cpu only, not on device=meta"
+    ):
+        TransportEnv(TransportConfig(fused_kernel=True), device="meta")
+
+
+def assert_close(actual: TensorDictBase, expected: TensorDictBase) -> None:
+    assert set(actual.keys(True, True)) == set(expected.keys(True, True))
+    for key in expected.keys(True, True):
+        a, e = actual.get(key), expected.get(key)
+        assert a.dtype == e.dtype and a.shape == e.shape, key
+        if e.is_floating_point():
+            torch.testing.assert_close(
+                a, e, rtol=0, atol=2e-6, msg=lambda msg, key=key: f"{key}: {msg}"
+            )
+        else:
+            assert torch.equal(a, e), key

@@ -116,6 +116,9 @@ class TransportConfig:
     compile_kernels: bool = False
     """torch.compile (inductor) the observation kernel, the one kernel it speeds up on CPU
     (docs/speed.md): bit-identical results, a one-off compile per shape; eager if that fails."""
+    fused_kernel: bool = False
+    """Run each step as one numba kernel per scenario (mtorch/envs/fused.py), CPU only: the same
+    model to float tolerance (another summation order), several times faster (docs/speed.md)."""
 
     def __post_init__(self) -> None:
         for name in _FLOAT_FIELDS:
@@ -149,7 +152,8 @@ class TransportConfig:
         center = list(self.goal_center)
         ok = len(center) == 2 and all(_is_real(v) and math.isfinite(v) for v in center)
         _require(ok, "goal_center", self.goal_center, "must be [x, y] of finite numbers")
-        for name in ("global_comm", "observe_priorities", "priority_dynamics", "compile_kernels"):
+        flags = ("global_comm", "observe_priorities", "priority_dynamics", "compile_kernels")
+        for name in (*flags, "fused_kernel"):
             value = getattr(self, name)
             _require(isinstance(value, bool), name, value, "must be true or false")
         _require(
@@ -690,6 +694,8 @@ class TransportEnv(EnvBase):
     ) -> None:
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
+        if cfg.fused_kernel and torch.device(device).type != "cpu":
+            raise ValueError(f"env.fused_kernel=true runs on the cpu only, not on device={device}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.cfg = cfg
         self.num_envs = num_envs
@@ -701,7 +707,13 @@ class TransportEnv(EnvBase):
         self.set_seed(seed)
         self._state: TensorDict | None = None
         self._restored = False
-        self._observe = _Kernel(observe_state, cfg.compile_kernels)
+        if cfg.fused_kernel:
+            from mtorch.envs import fused
+
+            self._transition, self._observe = fused.transition, fused.observe_state
+        else:
+            self._transition = lambda *args: (transition(*args), None)
+            self._observe = _Kernel(observe_state, cfg.compile_kernels)
 
     def _make_specs(self) -> None:
         cfg, n, m = self.cfg, self.cfg.n_robots, self.cfg.n_objects
@@ -833,17 +845,21 @@ class TransportEnv(EnvBase):
         )
         if self.cfg.action_mode == "priority":
             action = action.clamp(0.0, 1.0)  # out-of-range priorities are clipped (docstring)
-        state = transition(self._state.to_dict(), action, self.goals, self.cfg)
+        state, observation = self._transition(self._state.to_dict(), action, self.goals, self.cfg)
         self._state = TensorDict(state, batch_size=self.batch_size, device=self.device)
-        return self._output(self._state, with_reward=True)
+        return self._output(self._state, with_reward=True, observation=observation)
 
-    def _output(self, s: TensorDict, with_reward: bool) -> TensorDict:
+    def _output(
+        self, s: TensorDict, with_reward: bool, observation: torch.Tensor | None = None
+    ) -> TensorDict:
         cfg, b, n = self.cfg, self.num_envs, self.cfg.n_robots
+        if observation is None:  # (the fused kernel computes it with the step)
+            observation = self._observe(s.to_dict(), self.goals, cfg)
         all_delivered = s["delivered"].all(-1, keepdim=True)  # [B, 1]
         truncated = (s["steps"] >= cfg.horizon).unsqueeze(-1) & ~all_delivered
         done = all_delivered | truncated
         agents = TensorDict(
-            observation=self._observe(s.to_dict(), self.goals, cfg),
+            observation=observation,
             position=s["robot_pos"],
             phi=s["phi"],
             selection=s["selection"].unsqueeze(-1),
