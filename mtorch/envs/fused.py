@@ -204,7 +204,8 @@ def _step(
         hears = np.empty(n, np.bool_)
         broadcast = np.empty(m, np.float32)
         tx, ty = np.empty(n, np.float32), np.empty(n, np.float32)
-        carry_x, carry_y = np.empty(n, np.float32), np.empty(n, np.float32)
+        settled, shifted = np.empty(n, np.bool_), np.empty(m, np.bool_)
+        goal_distance = np.empty(m, np.float32)
         crew = np.empty(m, np.float32)
         move_x, move_y = np.empty(m, np.float32), np.empty(m, np.float32)
         distance = np.empty(max(n, m), np.float32)
@@ -212,7 +213,9 @@ def _step(
         flags = np.empty(k, np.bool_)
         for b in range(chunk * CHUNK, min(b_all, (chunk + 1) * CHUNK)):
             p = new_phi[b]
-            p[:, :] = phi[b]
+            for i in range(n):  # (explicit loops: numba's slice copies are slower)
+                for l in range(m):
+                    p[i, l] = phi[b, i, l]
             if priority_mode:
                 # gates: d_i, σ_i, both closed while i's selected object moves
                 d_sum = F32(0)
@@ -275,52 +278,75 @@ def _step(
             sel = new_selection[b]
             # the physics over one period (transport.physics_period)
             rp, op, done = new_robot_pos[b], new_object_pos[b], new_delivered[b]
-            rp[:, :], op[:, :], done[:] = robot_pos[b], object_pos[b], delivered[b]
+            for i in range(n):
+                rp[i, 0], rp[i, 1] = robot_pos[b, i, 0], robot_pos[b, i, 1]
+            for l in range(m):
+                op[l, 0], op[l, 1], done[l] = (
+                    object_pos[b, l, 0],
+                    object_pos[b, l, 1],
+                    delivered[b, l],
+                )
+            # A length is recomputed only when its ends moved in the last sub-step: the same
+            # inputs give the same value, and at rest most of them do not move.
             for i in range(n):
                 tx[i], ty[i] = op[sel[i], 0], op[sel[i], 1]
+                settled[i] = False  # in contact, and nothing moved: its distance holds
+            for l in range(m):
+                goal_distance[l] = _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1])
+                shifted[l] = False  # moved in the last sub-step
             for _ in range(substeps):
                 for l in range(m):
+                    if shifted[l]:
+                        goal_distance[l] = _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1])
+                    if goal_distance[l] < tolerance:
+                        done[l] = True
                     crew[l] = F32(0)
                 for i in range(n):
-                    dx, dy = tx[i] - rp[i, 0], ty[i] - rp[i, 1]
-                    distance[i] = _length(dx, dy)
+                    if not settled[i]:
+                        distance[i] = _length(tx[i] - rp[i, 0], ty[i] - rp[i, 1])
                     if distance[i] <= reach:
                         crew[sel[i]] += F32(1)
                 for l in range(m):
-                    to_x, to_y = goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1]
-                    gd = _length(to_x, to_y)
-                    if gd < tolerance:
-                        done[l] = True
-                    moving = crew[l] >= mass[b, l] / capacity - F32(1e-6) and not done[l]
-                    scale = min(gd, object_step) / max(gd, F32(1e-9)) if moving else F32(0)
-                    move_x[l], move_y[l] = to_x * scale, to_y * scale
-                    op[l, 0] += move_x[l]
-                    op[l, 1] += move_y[l]
+                    move_x[l], move_y[l], shifted[l] = F32(0), F32(0), False
+                    if crew[l] >= mass[b, l] / capacity - F32(1e-6) and not done[l]:
+                        gd = goal_distance[l]
+                        scale = min(gd, object_step) / max(gd, F32(1e-9))
+                        move_x[l] = (goals[l, 0] - op[l, 0]) * scale
+                        move_y[l] = (goals[l, 1] - op[l, 1]) * scale
+                        op[l, 0] += move_x[l]
+                        op[l, 1] += move_y[l]
+                        shifted[l] = move_x[l] != 0 or move_y[l] != 0
                 for i in range(n):
-                    carry_x[i], carry_y[i] = move_x[sel[i]], move_y[sel[i]]
+                    carry_x, carry_y = move_x[sel[i]], move_y[sel[i]]
                     dx, dy = tx[i] - rp[i, 0], ty[i] - rp[i, 1]
-                    tx[i] += carry_x[i]
-                    ty[i] += carry_y[i]
-                    if distance[i] <= reach:
-                        rp[i, 0] += carry_x[i]
-                        rp[i, 1] += carry_y[i]
+                    tx[i] += carry_x
+                    ty[i] += carry_y
+                    if distance[i] <= reach:  # carried along, or a zero move
+                        rp[i, 0] += carry_x
+                        rp[i, 1] += carry_y
+                        settled[i] = carry_x == 0 and carry_y == 0
                     else:
                         walk = min(max(distance[i] - contact_radius, F32(0)), robot_step)
                         walk = walk / max(distance[i], F32(1e-9))
                         rp[i, 0] += dx * walk
                         rp[i, 1] += dy * walk
+                        settled[i] = False
             # bookkeeping (transport.transition)
             newly, speed, moving_count = 0, F32(0), 0
             for l in range(m):
-                if _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1]) < tolerance:
+                if (
+                    shifted[l]
+                    and _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1]) < tolerance
+                ):
                     done[l] = True
                 vx = (op[l, 0] - object_pos[b, l, 0]) / period
                 vy = (op[l, 1] - object_pos[b, l, 1]) / period
                 new_vel[b, l, 0], new_vel[b, l, 1] = vx, vy
                 new_moved[b, l] = vx != 0 or vy != 0
                 newly += 1 if done[l] and not delivered[b, l] else 0
-                moving_count += 1 if new_moved[b, l] else 0
-                speed += _length(vx, vy)
+                if new_moved[b, l]:
+                    moving_count += 1
+                    speed += _length(vx, vy)
             for i in range(n):
                 obj = sel[i]
                 at = _length(op[obj, 0] - rp[i, 0], op[obj, 1] - rp[i, 1]) <= reach
