@@ -1267,9 +1267,10 @@ def test_compiled_observation_is_bit_identical(random_actions, next_step):
 @pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize(("n", "m", "k"), [(3, 6, 2), (6, 10, 2), (2, 1, 3)])
 def test_fused_kernel_steps_like_the_torch_kernels(variant, n, m, k, random_actions):
-    """From the same state and action, every output of a fused step equals the torch step's:
-    integers and flags exactly, floats to 2e-6 (the priority sums run in another order); and a
-    reset observes alike. 80 steps of a 40-step horizon, so deliveries and resets occur."""
+    """From the same state and action (some outside the unit box), every output of a fused step
+    equals the torch step's: integers and flags exactly, floats to 2e-6 (the priority sums run
+    in another order); and a reset observes alike. 80 steps of a 40-step horizon, so deliveries
+    and resets occur."""
     cfg = TransportConfig(n_robots=n, n_objects=m, n_neighbours=k, horizon=40, **VARIANTS[variant])
     torch_env = TransportEnv(cfg, num_envs=64, seed=5)
     fused_env = TransportEnv(dataclasses.replace(cfg, fused_kernel=True), num_envs=64, seed=5)
@@ -1280,8 +1281,10 @@ def test_fused_kernel_steps_like_the_torch_kernels(variant, n, m, k, random_acti
         fused_env._state = torch_env._state.clone()
         if cfg.action_mode == "select":  # each robot's nearest object: random ones deliver none
             td.set(torch_env.action_key, torch_env._state["object_index"][..., :1].clone())
-        else:
-            td.update(random_actions(torch_env, g))
+        else:  # some outside [0, 1], which both clip
+            td.set(
+                torch_env.action_key, 1.4 * random_actions(torch_env, g)[torch_env.action_key] - 0.2
+            )
         fused = fused_env.step(td.clone())
         td, following = torch_env.step_and_maybe_reset(td)  # done scenarios start again
         assert_close(fused, td)

@@ -39,6 +39,12 @@ def _length(x, y):
 
 
 @njit(cache=True, error_model="numpy")
+def _unit(x):
+    """x clipped to [0, 1], as the env clips priority actions."""
+    return min(max(x, F32(0)), F32(1))
+
+
+@njit(cache=True, error_model="numpy")
 def _k_smallest(distance, k, index, valid):
     """k passes of a first-index minimum over ``distance`` (destroyed): index, valid [k]."""
     for slot in range(k):
@@ -198,8 +204,9 @@ def _step(
     k = object_index.shape[2]
     for chunk in prange((b_all + CHUNK - 1) // CHUNK):
         # scratch of one scenario (a few hundred bytes), allocated once per chunk
-        keep = np.empty((n, m), np.float32)
-        drive = np.empty((n, m), np.float32)
+        keep, drive = np.empty((n, k), np.float32), np.empty((n, k), np.float32)
+        keep_row, old = np.empty(n, np.float32), np.empty(k, np.float32)
+        sender = np.empty(n, np.int64)
         listen = np.empty(n, np.float32)
         hears = np.empty(n, np.bool_)
         broadcast = np.empty(m, np.float32)
@@ -218,51 +225,59 @@ def _step(
                     p[i, l] = phi[b, i, l]
             if priority_mode:
                 # gates: d_i, σ_i, both closed while i's selected object moves
-                d_sum = F32(0)
+                d_sum, senders = F32(0), 0
                 for i in range(n):
                     idle = not moved[b, selection[b, i]]
-                    sends[b, i] = action[b, i, k] > 0.5 and idle
-                    listens[b, i] = action[b, i, k + 1] > 0.5 and idle and global_comm
-                    d_sum += F32(1) if sends[b, i] else F32(0)
+                    sends[b, i] = _unit(action[b, i, k]) > 0.5 and idle
+                    listens[b, i] = _unit(action[b, i, k + 1]) > 0.5 and idle and global_comm
+                    if sends[b, i]:
+                        sender[senders] = i
+                        senders += 1
+                        d_sum += F32(1)
                     listen[i] = gain if listens[b, i] else F32(0)
-                # c placed at i's K objects; without dynamics φ jumps to it there
+                # one Euler sub-step is φ ← keep·φ + drive + listen·Σ_j d_j φ_j, where keep and
+                # drive differ from keep_row and 0 only at i's K objects (kept per slot), and
+                # without the dynamics φ jumps to c there instead
+                hearing = False
                 for i in range(n):
-                    for l in range(m):
-                        keep[i, l], drive[i, l] = F32(1) - listen[i] * d_sum, F32(0)
+                    keep_row[i] = F32(1) - listen[i] * d_sum
+                    hears[i] = listens[b, i] and d_sum > 0
+                    hearing = hearing or hears[i]
                     for s in range(k):
                         if object_valid[b, i, s]:
-                            l = object_index[b, i, s]
+                            c = _unit(action[b, i, s])
                             if priority_dynamics:
-                                keep[i, l] = F32(1) - gain - listen[i] * d_sum
-                                drive[i, l] = gain * action[b, i, s]
+                                keep[i, s] = F32(1) - gain - listen[i] * d_sum
+                                drive[i, s] = gain * c
                             else:
-                                p[i, l] = action[b, i, s]
+                                p[i, object_index[b, i, s]] = c
                 # Only a robot that hears a broadcast (it listens and someone sends) updates its
                 # whole row; the others' priorities change only at their K objects, and only
                 # with the dynamics: elsewhere keep = 1 and drive = 0 leave them bit for bit.
-                hearing = False
-                for i in range(n):
-                    hears[i] = listens[b, i] and d_sum > 0
-                    hearing = hearing or hears[i]
                 for _ in range(substeps):
                     if hearing:
                         for l in range(m):
                             total = F32(0)
-                            for j in range(n):
-                                if sends[b, j]:
-                                    total += p[j, l]
+                            for j in range(senders):
+                                total += p[sender[j], l]
                             broadcast[l] = total
                     for i in range(n):
+                        pulled = priority_dynamics and not hears[i]
                         if hears[i]:
+                            if priority_dynamics:  # the K objects' own update needs their φ
+                                for s in range(k):
+                                    old[s] = p[i, object_index[b, i, s]]
                             for l in range(m):
-                                v = drive[i, l] + keep[i, l] * p[i, l] + listen[i] * broadcast[l]
+                                v = keep_row[i] * p[i, l] + listen[i] * broadcast[l]
                                 p[i, l] = min(max(v, F32(0)), F32(1))
-                        elif priority_dynamics:
-                            for s in range(k):
-                                if object_valid[b, i, s]:
-                                    l = object_index[b, i, s]
-                                    v = drive[i, l] + keep[i, l] * p[i, l]
-                                    p[i, l] = min(max(v, F32(0)), F32(1))
+                            pulled = priority_dynamics
+                        for s in range(k):
+                            if pulled and object_valid[b, i, s]:
+                                l = object_index[b, i, s]
+                                v = drive[i, s] + keep[i, s] * (old[s] if hears[i] else p[i, l])
+                                if hears[i]:
+                                    v += listen[i] * broadcast[l]
+                                p[i, l] = min(max(v, F32(0)), F32(1))
                 # l*_i: the undelivered object of highest priority, ties to the lowest index
                 for i in range(n):
                     best, arg = F32(-2), 0

@@ -626,8 +626,9 @@ def check_action(action: torch.Tensor | None, key, shape: torch.Size, cfg: Trans
                 f"got {action.dtype}"
             )
         action = action.to(torch.float32)
-        finite = action.isfinite()
-        if not finite.all():
+        # the sum is finite unless some entry is not (or a huge one overflows): a cheap pass
+        finite = action.isfinite() if not action.sum().isfinite() else None
+        if finite is not None and not finite.all():
             bad = (~finite).nonzero()[0].tolist()
             raise ValueError(
                 f"action {key!r}: expected finite values, got {int((~finite).sum())} NaN or "
@@ -843,8 +844,9 @@ class TransportEnv(EnvBase):
         action = check_action(
             tensordict.get(key, None), key, self.full_action_spec[key].shape, self.cfg
         )
-        if self.cfg.action_mode == "priority":
-            action = action.clamp(0.0, 1.0)  # out-of-range priorities are clipped (docstring)
+        if self.cfg.action_mode == "priority" and not self.cfg.fused_kernel:
+            # out-of-range priorities are clipped (docstring); the fused kernel clips as it reads
+            action = action.clamp(0.0, 1.0)
         state, observation = self._transition(self._state.to_dict(), action, self.goals, self.cfg)
         self._state = TensorDict(state, batch_size=self.batch_size, device=self.device)
         return self._output(self._state, with_reward=True, observation=observation)
