@@ -23,9 +23,9 @@ from numba import njit, prange
 from mtorch.envs.transport import _CONTACT_EPS
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
-    # numba's own thread pool: an OpenMP one spins its idle threads after every step, stealing
-    # the cores from torch and from other processes (measured: torch ops after it ran 9x slower)
-    numba.config.THREADING_LAYER = "workqueue"
+    # OpenMP first: numba then shares torch's libgomp and its threads (numba's own workqueue
+    # pool has to wait out the OpenMP threads that spin after every torch op: 3 ms a step)
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 F32 = np.float32
 CHUNK = 64
@@ -396,7 +396,11 @@ def _step(
 
 
 def _threads() -> None:
-    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    """numba's threads for the next kernel: as many as torch's."""
+    threads = torch.get_num_threads()
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    if torch.get_num_threads() != threads:  # launching a shared OpenMP pool resets its count
+        torch.set_num_threads(threads)
 
 
 def observe_state(state: dict[str, torch.Tensor], goals: torch.Tensor, cfg) -> torch.Tensor:
