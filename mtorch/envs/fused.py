@@ -211,7 +211,6 @@ def _step(
         hears = np.empty(n, np.bool_)
         broadcast = np.empty(m, np.float32)
         tx, ty = np.empty(n, np.float32), np.empty(n, np.float32)
-        settled, shifted = np.empty(n, np.bool_), np.empty(m, np.bool_)
         goal_distance = np.empty(m, np.float32)
         crew = np.empty(m, np.float32)
         move_x, move_y = np.empty(m, np.float32), np.empty(m, np.float32)
@@ -301,28 +300,20 @@ def _step(
                     object_pos[b, l, 1],
                     delivered[b, l],
                 )
-            # A length is recomputed only when its ends moved in the last sub-step: the same
-            # inputs give the same value, and at rest most of them do not move.
             for i in range(n):
                 tx[i], ty[i] = op[sel[i], 0], op[sel[i], 1]
-                settled[i] = False  # in contact, and nothing moved: its distance holds
-            for l in range(m):
-                goal_distance[l] = _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1])
-                shifted[l] = False  # moved in the last sub-step
             for _ in range(substeps):
                 for l in range(m):
-                    if shifted[l]:
-                        goal_distance[l] = _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1])
+                    goal_distance[l] = _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1])
                     if goal_distance[l] < tolerance:
                         done[l] = True
                     crew[l] = F32(0)
                 for i in range(n):
-                    if not settled[i]:
-                        distance[i] = _length(tx[i] - rp[i, 0], ty[i] - rp[i, 1])
+                    distance[i] = _length(tx[i] - rp[i, 0], ty[i] - rp[i, 1])
                     if distance[i] <= reach:
                         crew[sel[i]] += F32(1)
                 for l in range(m):
-                    move_x[l], move_y[l], shifted[l] = F32(0), F32(0), False
+                    move_x[l], move_y[l] = F32(0), F32(0)
                     if crew[l] >= mass[b, l] / capacity - F32(1e-6) and not done[l]:
                         gd = goal_distance[l]
                         scale = min(gd, object_step) / max(gd, F32(1e-9))
@@ -330,7 +321,6 @@ def _step(
                         move_y[l] = (goals[l, 1] - op[l, 1]) * scale
                         op[l, 0] += move_x[l]
                         op[l, 1] += move_y[l]
-                        shifted[l] = move_x[l] != 0 or move_y[l] != 0
                 for i in range(n):
                     carry_x, carry_y = move_x[sel[i]], move_y[sel[i]]
                     dx, dy = tx[i] - rp[i, 0], ty[i] - rp[i, 1]
@@ -339,20 +329,15 @@ def _step(
                     if distance[i] <= reach:  # carried along, or a zero move
                         rp[i, 0] += carry_x
                         rp[i, 1] += carry_y
-                        settled[i] = carry_x == 0 and carry_y == 0
                     else:
                         walk = min(max(distance[i] - contact_radius, F32(0)), robot_step)
                         walk = walk / max(distance[i], F32(1e-9))
                         rp[i, 0] += dx * walk
                         rp[i, 1] += dy * walk
-                        settled[i] = False
             # bookkeeping (transport.transition)
             newly, speed, moving_count = 0, F32(0), 0
             for l in range(m):
-                if (
-                    shifted[l]
-                    and _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1]) < tolerance
-                ):
+                if _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1]) < tolerance:
                     done[l] = True
                 vx = (op[l, 0] - object_pos[b, l, 0]) / period
                 vy = (op[l, 1] - object_pos[b, l, 1]) / period
