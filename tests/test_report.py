@@ -620,3 +620,17 @@ def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
         assert (tmp_path / "out" / name).is_file()
     with pytest.raises(SystemExit, match="no training runs"):
         training.main([str(tmp_path / "out" / "figures")])
+
+
+def test_report_of_any_results_folder_leaves_the_docs_alone(tmp_path, capsys):
+    """``python -m mtorch.eval.report DIR --folder-only``: DIR's own tables and pages from its
+    results.csv (and training_curves.csv), nothing written outside it."""
+    folder = tmp_path / "runs"
+    folder.mkdir()
+    results = pd.read_csv(REFERENCE / "results.csv")
+    results[results.grid == "A"].to_csv(folder / "results.csv", index=False)
+    report.main([str(folder), "--folder-only", "--repo", str(tmp_path / "no-repo")])
+    written = {line.removeprefix("wrote ") for line in capsys.readouterr().out.splitlines()}
+    assert str(folder / "grid_a.md") in written and str(folder / "report.md") in written
+    assert all(path.startswith(str(folder)) for path in written)
+    assert not (tmp_path / "no-repo").exists()

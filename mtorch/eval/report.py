@@ -914,10 +914,13 @@ def reference_episode(
     )
 
 
-def regenerate(reference: Path, repo: Path, figures_too: bool = True) -> list[Path]:
+def regenerate(
+    reference: Path, repo: Path, figures_too: bool = True, docs: bool = True
+) -> list[Path]:
     """Rewrite a published folder's report (tables, pages and, with ``figures_too``, figures)
-    from its own results.csv, training_curves.csv and configs, then docs/results.md and the
-    README's summary. The published actors and configs are left as they are."""
+    from its own results.csv, training_curves.csv and configs, then, with ``docs``,
+    docs/results.md and the README's summary. The published actors and configs are left as
+    they are."""
     from mtorch.eval.training import published_phases
 
     reference = Path(reference)
@@ -931,7 +934,7 @@ def regenerate(reference: Path, repo: Path, figures_too: bool = True) -> list[Pa
     if figures_too:
         episode = reference_episode(reference)
         written += list(write_report(results, reference, curves, episode, phases, trials).values())
-    return written + update_docs(reference, repo)
+    return written + (update_docs(reference, repo) if docs else [])
 
 
 def parser():
@@ -946,13 +949,22 @@ def parser():
     parser.add_argument("reference", type=Path, help="a published folder (outputs/reference)")
     parser.add_argument("--repo", type=Path, default=Path(__file__).resolve().parents[2])
     parser.add_argument("--no-figures", action="store_true", help="only the docs and README")
+    parser.add_argument(
+        "--folder-only",
+        action="store_true",
+        help="only the folder's own report (any folder with a results.csv), not the docs",
+    )
     return parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m mtorch.eval.report <published dir> [--no-figures]``: :func:`regenerate`."""
+    """``python -m mtorch.eval.report <published dir> [--no-figures] [--folder-only]``:
+    :func:`regenerate`."""
     args = parser().parse_args(argv)
-    for path in regenerate(args.reference, args.repo, figures_too=not args.no_figures):
+    written = regenerate(
+        args.reference, args.repo, figures_too=not args.no_figures, docs=not args.folder_only
+    )
+    for path in written:
         print(f"wrote {path}")
 
 
