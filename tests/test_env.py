@@ -650,6 +650,7 @@ def test_parallel_env_workers_without_set_seed_differ(tiny_cfg):
         ({"light_mass": 4.0}, "env.light_mass=4.0 must not exceed heavy_mass=3.0"),
         ({"global_comm": 1}, "env.global_comm=1 must be true or false"),
         ({"fused_kernel": "yes"}, "env.fused_kernel='yes' must be true or false"),
+        ({"fused_kernel": True, "compile_kernels": True}, "compile_kernels=True has no effect"),
     ],
 )
 def test_bad_config_values_are_rejected_by_name(changes, match):

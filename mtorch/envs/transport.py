@@ -157,6 +157,12 @@ class TransportConfig:
             value = getattr(self, name)
             _require(isinstance(value, bool), name, value, "must be true or false")
         _require(
+            not (self.compile_kernels and self.fused_kernel),
+            "compile_kernels",
+            self.compile_kernels,
+            "has no effect with fused_kernel=true, which replaces every torch kernel: set one",
+        )
+        _require(
             self.action_mode in ACTION_MODES,
             "action_mode",
             self.action_mode,
