@@ -633,8 +633,7 @@ def check_action(action: torch.Tensor | None, key, shape: torch.Size, cfg: Trans
             )
         action = action.to(torch.float32)
         # the sum is finite unless some entry is not (or a huge one overflows): a cheap pass
-        finite = action.isfinite() if not action.sum().isfinite() else None
-        if finite is not None and not finite.all():
+        if not action.sum().isfinite() and not (finite := action.isfinite()).all():
             bad = (~finite).nonzero()[0].tolist()
             raise ValueError(
                 f"action {key!r}: expected finite values, got {int((~finite).sum())} NaN or "
