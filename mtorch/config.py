@@ -361,6 +361,10 @@ class PPOConfig(ESPhase):
     """Learning rate at the end of the budget (linear schedule); lr keeps it constant."""
     gamma: float = 0.99
     """Discount."""
+    step_cost: float = 0.0
+    """Reward shaping [ours]: subtracted from the reward of every step the learner trains on.
+    Episodes end when every object is delivered, so this prices the completion time (TT) and a
+    deadlock costs step_cost per step for ever. The logged R1, R2 and returns are unshaped."""
     gae_lambda: float = 0.95
     """λ of generalised advantage estimation (torchrl GAE; truncated episodes bootstrap)."""
     clip_epsilon: float = 0.2
@@ -413,7 +417,7 @@ class PPOConfig(ESPhase):
         for name in ("gamma", "gae_lambda"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be in [0, 1]")
-        for name in ("entropy_coef", "entropy_coef_end", "critic_coef"):
+        for name in ("entropy_coef", "entropy_coef_end", "critic_coef", "step_cost"):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
         if self.activation not in ("tanh", "relu"):

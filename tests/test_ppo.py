@@ -118,6 +118,26 @@ def test_loss_decreases_on_a_fixed_batch():
     learner.close()
 
 
+def test_step_cost_shapes_what_the_learner_trains_on_not_what_it_logs():
+    """The same seed with and without a step cost collects the same first batch (same logged
+    R1 and R2), but the value loss differs: the cost reaches the learner's rewards."""
+
+    def first_step(step_cost: float) -> dict[str, float]:
+        cfg = compose_ppo([f"algo.step_cost={step_cost}", "algo.num_envs=8", "env.horizon=4"])
+        torch.manual_seed(0)
+        env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=8, seed=0)
+        learner = ppo.PPO(cfg.algo, [env], "cpu")
+        learner.start()
+        metrics = learner.step()
+        learner.close()
+        return metrics
+
+    plain, shaped = first_step(0.0), first_step(1.0)
+    assert plain["train/episodes"] == shaped["train/episodes"] > 0
+    assert plain["train/R1"] == shaped["train/R1"] and plain["train/R2"] == shaped["train/R2"]
+    assert not math.isclose(plain["train/loss_critic"], shaped["train/loss_critic"])
+
+
 class Stubborn(TensorDictModuleBase):
     """Pulls towards its nearest object and never sends or listens: two robots at one heavy
     object and one at the other wait on each other forever."""
@@ -193,6 +213,7 @@ def test_structured_action_distribution():
         ("algo.gates=both", "algo.gates='both'"),
         ("algo.gamma=1.5", "algo.gamma=1.5"),
         ("algo.epochs=0", "algo.epochs=0"),
+        ("algo.step_cost=-0.1", "algo.step_cost=-0.1"),
         ("algo.name=vdn", "algo.name='vdn'"),
         ("algo.extra_cells=[[6]]", r"entry \[6\]"),
         ("algo.extra_cells=[[6,10,1.5]]", r"entry \[6, 10, 1.5\]"),

@@ -12,6 +12,9 @@ Each iteration, as in the algorithm box of Yu et al. (2022):
    advantages standardised per minibatch, the gradient clipped;
 4. the learning rate and the entropy bonus follow linear schedules over the budget.
 
+``algo.step_cost`` [ours] subtracts a constant from every reward the learner sees (after the
+unshaped returns are logged): the shaped return prices each step before the last delivery.
+
 With ``algo.extra_cells`` the run trains on several cells (team sizes) at once [ours]: each
 cell has its own scenarios, collector, value network and loss; the actor's parameters are one
 set, tied into a wrapper per team size; every optimiser step sums one minibatch of each cell.
@@ -174,6 +177,9 @@ class PPO:
         flats = []
         for cell, data in zip(self.cells, batches):
             cell.loss.entropy_coeff.fill_(entropy_coef)
+            if algo.step_cost:
+                reward = data.get(("next", *cell.env.reward_key))
+                data.set(("next", *cell.env.reward_key), reward - algo.step_cost)
             with torch.no_grad():
                 cell.loss.value_estimator(
                     data,
