@@ -119,6 +119,16 @@ def test_paired_table_keeps_each_training_seed_apart():
     assert table[["seed", "action"]].values.tolist() == [[0, "mean"], [1, "mean"], [0, "sample"]]
 
 
+def test_paired_table_pairs_a_learned_reference_seed_by_seed():
+    ours = [_trials("ours", [True] * 3, [100.0 + 10 * s, 110.0, 120.0], s) for s in (0, 1)]
+    off = [_trials("ours_off", [True] * 3, [95.0 + 20 * s, 110.0, 120.0], s) for s in (0, 1)]
+    frame = pd.concat([*ours, *off], ignore_index=True).astype({"seed": "Int64"})
+    table = paired_table(frame, reference="ours")
+    assert table["method"].tolist() == ["ours_off", "ours_off"]
+    # seed 0: 95 against 100; seed 1: 115 against 110 (not against seed 0's 100)
+    assert table["dTT"].tolist() == pytest.approx([-5 / 3, 5 / 3])
+
+
 def test_gap_table_measures_the_share_of_the_oracle_gap():
     rows = [
         ("nearest_one", None, 1.0, 200.0),

@@ -228,7 +228,9 @@ def paired_table(trials: pd.DataFrame, reference: str = REFERENCE) -> pd.DataFra
     """Each method x training seed against ``reference`` on the same trials, per cell.
 
     ``trials``: the per-trial rows of ``trials.csv`` (cell, method, seed, trial, success,
-    completion_time). One row per cell x method x seed (``reference`` itself left out): ``trials``
+    completion_time). One row per cell x method x seed (``reference`` itself left out; a learned
+    ``reference`` is paired seed by seed, a learned method with the reference run of its own
+    training seed): ``trials``
     paired, ``both_solved``; ``dTT`` = mean of TT_method − TT_reference (s) over the trials both
     solved, ``dTT_se`` its standard error, ``dTT_p`` the paired t-test's p-value; ``SR`` and
     ``SR_ref``; ``dSR`` = SR − SR_ref with Newcombe's paired 95% interval ``dSR_lo``..``dSR_hi``
@@ -236,14 +238,18 @@ def paired_table(trials: pd.DataFrame, reference: str = REFERENCE) -> pd.DataFra
     """
     rows = []
     for cell, group in trials.groupby(CELL, sort=False):
-        ref = group[group["method"] == reference].drop_duplicates("trial")
-        if ref.empty:
+        refs = group[group["method"] == reference]
+        if refs.empty:
             continue
         others = group[group["method"] != reference]
         # how a learned actor acted ("mean" or "sample"), where the trials say
         keys = ["method", "seed", *(["action"] if "action" in group else [])]
         for key, run in others.groupby(keys, sort=False, dropna=False):
-            paired = run.merge(ref, on="trial", suffixes=("", "_ref"))
+            ref = refs
+            seed = run["seed"].iloc[0]
+            if refs["seed"].notna().any() and pd.notna(seed):  # a learned reference: its seed
+                ref = refs[refs["seed"] == seed]
+            paired = run.merge(ref.drop_duplicates("trial"), on="trial", suffixes=("", "_ref"))
             mine = paired["success"].astype(bool).to_numpy()
             theirs = paired["success_ref"].astype(bool).to_numpy()
             both = mine & theirs
