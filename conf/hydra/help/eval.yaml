@@ -26,7 +26,8 @@ template: |-
     env                          transport
     methods (a list, not a group): ours, ours_es, ours_mappo_es, ours_mix, local, nocom,
                                    nodynamics, nearest, one, nearest_one, handset,
-                                   eager_handset, oracle
+                                   eager_handset, oracle; ours_nolisten (Ours' actors with
+                                   listening off, an analysis: allow_method_mismatch=true)
 
   == Frequent keys ==
     trials, seed, jobs, threads, train_seeds, checkpoint_dir, per_trial, device,
