@@ -1,0 +1,106 @@
+"""One PPO optimiser step of the shipped MAPPO recipe: loss forward and backward on one minibatch,
+eager and under ``torch.compile`` (inductor), with the ops that take the time.
+
+Collects one batch with the shipped settings (conf/algo/mappo.yaml), computes GAE once, then
+times ``--steps`` forward+backward passes of ``MAPPOLoss`` on its first minibatch, alternating
+eager and compiled for ``--rounds`` rounds; the compile (its first calls, while dynamo
+recompiles) is timed apart. Then the eager
+step's ten costliest ops (torch.profiler, self CPU time).
+
+    python benchmarks/ppo_update.py --threads 2
+    python benchmarks/ppo_update.py --threads 1 --no-compile
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from hydra import compose, initialize_config_dir
+
+from mtorch.config import CONF_DIR, TrainConfig, to_typed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--steps", type=int, default=10, help="timed steps per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--no-compile", action="store_true", help="eager only")
+    parser.add_argument(
+        "overrides", nargs="*", help="config overrides, e.g. algo.minibatch_size=1024"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    from mtorch.algos.ppo import PPO
+    from mtorch.envs import TransportEnv
+    from mtorch.train import training_cells
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = to_typed(compose("train", overrides=["algo=mappo", *args.overrides]), TrainConfig)
+    torch.manual_seed(0)
+    env_cfg = training_cells(cfg)[0]
+    learner = PPO(cfg.algo, [TransportEnv(env_cfg, num_envs=cfg.algo.num_envs, seed=0)], "cpu")
+    learner.start()
+    cell = learner.cells[0]
+    data = next(cell.batches)
+    with torch.no_grad():
+        cell.loss.value_estimator(data)
+    minibatch = data.select(*learner.trained_keys).reshape(-1)[: cfg.algo.minibatch_size]
+    learner.close()
+
+    def step(batch) -> torch.Tensor:
+        losses = cell.loss(batch)
+        total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+        total.backward()
+        return total.detach()
+
+    def timed(fn) -> float:
+        for p in learner.parameters:
+            p.grad = None
+        start = time.perf_counter()
+        for _ in range(args.steps):
+            for p in learner.parameters:
+                p.grad = None
+            fn(minibatch)
+        return (time.perf_counter() - start) / args.steps * 1e3
+
+    step(minibatch)  # warm-up
+    print(
+        f"minibatch of {minibatch.numel()} transitions x {env_cfg.n_robots} robots, "
+        f"threads={args.threads}"
+    )
+    compiled = None
+    if not args.no_compile:
+        torch._dynamo.config.recompile_limit = 64  # its recompiles are measured, not refused
+        compiled = torch.compile(step)
+        start = time.perf_counter()
+        same = torch.allclose(compiled(minibatch), step(minibatch), rtol=1e-4)
+        for _ in range(10):  # dynamo recompiles a few times before it settles
+            compiled(minibatch)
+        print(f"compile (first 11 calls) {time.perf_counter() - start:8.1f} s   same loss: {same}")
+    for index in range(args.rounds):
+        line = f"round {index}: eager {timed(step):7.1f} ms/step"
+        if compiled is not None:
+            line += f"   compiled {timed(compiled):7.1f} ms/step"
+        print(line)
+
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(args.steps):
+            step(minibatch)
+    events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+    total = sum(e.self_cpu_time_total for e in events)
+    print(f"eager, the costliest ops (self CPU time over {args.steps} steps):")
+    for event in events[:10]:
+        share = event.self_cpu_time_total / total
+        print(
+            f"  {event.key:36s} {event.self_cpu_time_total / 1e3 / args.steps:7.2f} ms/step {share:6.1%}"
+        )
+
+
+if __name__ == "__main__":
+    main()
