@@ -8,6 +8,7 @@ recompiles) is timed apart. Then the eager
 step's ten costliest ops (torch.profiler, self CPU time).
 
     python benchmarks/ppo_update.py --threads 2
+    python benchmarks/ppo_update.py --threads 2 --recompile-limit 64   # no fallback to eager
     python benchmarks/ppo_update.py --threads 1 --no-compile
 """
 
@@ -28,6 +29,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10, help="timed steps per round")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--no-compile", action="store_true", help="eager only")
+    parser.add_argument(
+        "--recompile-limit",
+        type=int,
+        default=None,
+        help="dynamo's recompile limit (default: torch's, after which it falls back to eager)",
+    )
     parser.add_argument(
         "overrides", nargs="*", help="config overrides, e.g. algo.minibatch_size=1024"
     )
@@ -74,7 +81,8 @@ def main() -> None:
     )
     compiled = None
     if not args.no_compile:
-        torch._dynamo.config.recompile_limit = 64  # its recompiles are measured, not refused
+        if args.recompile_limit is not None:
+            torch._dynamo.config.recompile_limit = args.recompile_limit
         compiled = torch.compile(step)
         start = time.perf_counter()
         same = torch.allclose(compiled(minibatch), step(minibatch), rtol=1e-4)
