@@ -390,6 +390,11 @@ class PPOConfig(ESPhase):
     gates: str = "continuous"
     """Send/listen gates: "continuous" draws Beta values the env thresholds at 0.5 (SPEC §2);
     "bernoulli" draws 0 or 1 (docs/experiments.md compares them)."""
+    stuck_clock: bool = False
+    """The actor also reads its robot's stuck clock (s at its selected object while that does
+    not move, the clock Nearest-one's rule reads) [ours]: memory that the study's o_i lacks, so
+    a deterministic actor can act differently the longer a deadlock lasts. Not the study's
+    Ours: runs with it are named for it (method=ours_clock)."""
     critic_state: bool = True
     """The value also sees the env state (all priorities, object positions, velocities,
     delivery flags and masses) [ours]; the actor never does."""
@@ -424,6 +429,11 @@ class PPOConfig(ESPhase):
             raise ValueError(f"algo.activation={self.activation!r} must be tanh or relu")
         if self.gates not in ("bernoulli", "continuous"):
             raise ValueError(f"algo.gates={self.gates!r} must be bernoulli or continuous")
+        if self.stuck_clock and (self.es_iterations or self.es_frames):
+            raise ValueError(
+                "algo.stuck_clock=true has no ES phase (ES perturbs actors that read the "
+                f"observation alone): set algo.es_iterations=0, not {self.es_iterations!r}"
+            )
         for cell in self.extra_cells:
             numbers = isinstance(cell, typing.Sequence | ListConfig) and all(
                 isinstance(x, int | float) and not isinstance(x, bool) for x in cell

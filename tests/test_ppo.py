@@ -60,6 +60,7 @@ def weights(path) -> dict[str, torch.Tensor]:
         ["algo=ippo"],
         ["algo.gates=continuous", "algo.critic_state=true"],
         ["algo.extra_cells=[[3,4]]"],
+        ["algo.stuck_clock=true"],
     ],
 )
 def test_resume_is_bit_identical(tmp_path, extra):
@@ -138,6 +139,20 @@ def test_step_cost_shapes_what_the_learner_trains_on_not_what_it_logs():
     assert not math.isclose(plain["train/loss_critic"], shaped["train/loss_critic"])
 
 
+def test_a_clocked_actor_reads_the_stuck_clock_and_loads_for_another_team(tmp_path):
+    train(compose_ppo(["algo.stuck_clock=true"]), tmp_path)
+    cfg = compose_ppo([])
+    bigger = cfg.method.env_config(cfg.env, n_robots=4, n_objects=5)
+    actor = load_actor(tmp_path / "checkpoints" / "best.pt", bigger)
+    assert ("agents", "stuck_time") in actor.in_keys
+    td = TransportEnv(bigger, num_envs=2, seed=0).reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        fresh = actor(td.clone()).get(("agents", "param"))
+        td.set(("agents", "stuck_time"), torch.full((2, 4, 1), 20.0))
+        waited = actor(td).get(("agents", "param"))
+    assert fresh.shape == (2, 4, 8) and not torch.allclose(fresh, waited)
+
+
 class Stubborn(TensorDictModuleBase):
     """Pulls towards its nearest object and never sends or listens: two robots at one heavy
     object and one at the other wait on each other forever."""
@@ -214,6 +229,7 @@ def test_structured_action_distribution():
         ("algo.gamma=1.5", "algo.gamma=1.5"),
         ("algo.epochs=0", "algo.epochs=0"),
         ("algo.step_cost=-0.1", "algo.step_cost=-0.1"),
+        ("algo.es_iterations=2 algo.stuck_clock=true", "algo.es_iterations=0, not 2"),
         ("algo.name=vdn", "algo.name='vdn'"),
         ("algo.extra_cells=[[6]]", r"entry \[6\]"),
         ("algo.extra_cells=[[6,10,1.5]]", r"entry \[6, 10, 1.5\]"),
@@ -222,7 +238,7 @@ def test_structured_action_distribution():
 )
 def test_bad_ppo_values_fail(override, match):
     with pytest.raises(ValueError, match=match):
-        compose_ppo([override])
+        compose_ppo(override.split())
 
 
 def test_extra_cells_train_one_actor_and_evaluate_every_cell(tmp_path):

@@ -79,9 +79,10 @@ class PPO:
             "num_cells": algo.num_cells,
             "gates": algo.gates,
             "activation": algo.activation,
+            "stuck_clock": algo.stuck_clock,
         }
         self.actor = make_stochastic_actor(
-            self.env, algo.depth, algo.num_cells, algo.gates, algo.activation
+            self.env, algo.depth, algo.num_cells, algo.gates, algo.activation, algo.stuck_clock
         ).to(device)
         self.cells = [self._cell(env, device) for env in envs]
         parameters = dict.fromkeys(p for cell in self.cells for p in cell.loss.parameters())
@@ -104,7 +105,7 @@ class PPO:
         actor = self.actor
         if env.cfg.n_robots != self.env.cfg.n_robots:
             wrapper = make_stochastic_actor(
-                env, algo.depth, algo.num_cells, algo.gates, algo.activation
+                env, algo.depth, algo.num_cells, algo.gates, algo.activation, algo.stuck_clock
             )
             actor = tie_actor(self.actor, wrapper.to(device))
         value = make_value(

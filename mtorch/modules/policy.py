@@ -86,34 +86,58 @@ def head_sizes(action_dim: int, gates: str) -> tuple[int, int]:
     return (action_dim - 2, 2) if gates == "bernoulli" else (action_dim, 0)
 
 
+STUCK_TIME = ("agents", "stuck_time")
+STUCK_SCALE = 10.0  # s: the stuck clock enters the network as min(t / 10 s, 3)
+STUCK_CAP = 3.0
+
+
+class ClockedNetwork(nn.Module):
+    """``mlp`` fed the scaled o_i followed by the robot's stuck clock (s at a selected object
+    that does not move, the env's ``stuck_time``), scaled and capped: memory that o_i itself
+    does not carry."""
+
+    def __init__(self, cfg: TransportConfig, mlp: nn.Module) -> None:
+        super().__init__()
+        self.scale = ObservationScale(cfg)
+        self.mlp = mlp
+
+    def forward(self, obs: torch.Tensor, stuck_time: torch.Tensor) -> torch.Tensor:
+        clock = (stuck_time / STUCK_SCALE).clamp(max=STUCK_CAP)
+        return self.mlp(torch.cat([self.scale(obs), clock], -1))
+
+
 def make_stochastic_actor(
     env: EnvBase,
     depth: int = 4,
     num_cells: int = 64,
     gates: str = "bernoulli",
     activation: str = "tanh",
+    stuck_clock: bool = False,
 ) -> ProbabilisticActor:
     """π(a_i | o_i): one MultiAgentMLP shared by every robot, with the :class:`StructuredAction`
-    head. Writes the action and its log-probability (``LOG_PROB``, [*B, N])."""
+    head. Writes the action and its log-probability (``LOG_PROB``, [*B, N]). With
+    ``stuck_clock`` the network also reads the robot's stuck clock [ours]
+    (:class:`ClockedObservation`)."""
     cfg: TransportConfig = env.cfg
     obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
     action_spec = env.full_action_spec_unbatched[env.action_key]
     n_beta, n_bernoulli = head_sizes(action_spec.shape[-1], gates)
-    net = nn.Sequential(
-        ObservationScale(cfg),
-        MultiAgentMLP(
-            n_agent_inputs=obs_dim,
-            n_agent_outputs=2 * n_beta + n_bernoulli,
-            n_agents=cfg.n_robots,
-            centralized=False,
-            share_params=True,
-            depth=depth,
-            num_cells=num_cells,
-            activation_class=ACTIVATIONS[activation],
-        ),
+    mlp = MultiAgentMLP(
+        n_agent_inputs=obs_dim + stuck_clock,
+        n_agent_outputs=2 * n_beta + n_bernoulli,
+        n_agents=cfg.n_robots,
+        centralized=False,
+        share_params=True,
+        depth=depth,
+        num_cells=num_cells,
+        activation_class=ACTIVATIONS[activation],
     )
+    if stuck_clock:
+        net, in_keys = ClockedNetwork(cfg, mlp), [OBS, STUCK_TIME]
+    else:
+        net, in_keys = nn.Sequential(ObservationScale(cfg), mlp), [OBS]
     return ProbabilisticActor(
-        TensorDictModule(net, in_keys=[OBS], out_keys=[PARAM]),
+        TensorDictModule(net, in_keys=in_keys, out_keys=[PARAM]),
         in_keys={"param": PARAM},
         out_keys=[env.action_key],
         spec=action_spec,
