@@ -117,7 +117,7 @@ def make_stochastic_actor(
     """π(a_i | o_i): one MultiAgentMLP shared by every robot, with the :class:`StructuredAction`
     head. Writes the action and its log-probability (``LOG_PROB``, [*B, N]). With
     ``stuck_clock`` the network also reads the robot's stuck clock [ours]
-    (:class:`ClockedObservation`)."""
+    (:class:`ClockedNetwork`)."""
     cfg: TransportConfig = env.cfg
     obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
     action_spec = env.full_action_spec_unbatched[env.action_key]
