@@ -385,8 +385,9 @@ class PPOConfig(ESPhase):
     """Hidden layers, actor and value."""
     num_cells: int = 64
     """Units per hidden layer."""
-    activation: str = "tanh"
-    """Hidden activation, actor and value: tanh or relu."""
+    activation: str = "relu"
+    """Hidden activation, actor and value: relu (the study's) or tanh (the recipe published
+    before; docs/experiments.md compares them)."""
     gates: str = "continuous"
     """Send/listen gates: "continuous" draws Beta values the env thresholds at 0.5 (SPEC §2);
     "bernoulli" draws 0 or 1 (docs/experiments.md compares them)."""

@@ -9,6 +9,7 @@ seeds: [0, 1, 2]
 train_overrides:
   - algo.total_frames=5079040
   - eval_trials=200
+  - env.fused_kernel=true  # collection in the fused env: the same model, 35% faster
 eval_overrides:
   - per_trial=true
   - trials=100
