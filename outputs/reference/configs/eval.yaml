@@ -26,6 +26,7 @@ env:
   priority_dynamics: true
   action_mode: priority
   compile_kernels: false
+  fused_kernel: false
 method_defs:
   ours:
     name: ours
@@ -45,6 +46,27 @@ method_defs:
     name: ours_mappo_es
     policy: learned
     global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
+  ours_mix:
+    name: ours_mix
+    policy: learned
+    global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
+  ours_clock:
+    name: ours_clock
+    policy: learned
+    global_comm: true
+    observe_priorities: true
+    priority_dynamics: true
+    stuck_threshold: 1.0
+  ours_nolisten:
+    name: ours_nolisten
+    policy: learned
+    global_comm: false
     observe_priorities: true
     priority_dynamics: true
     stuck_threshold: 1.0

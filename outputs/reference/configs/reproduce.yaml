@@ -12,6 +12,7 @@ algo: mappo
 train_overrides:
 - algo.total_frames=5079040
 - eval_trials=200
+- env.fused_kernel=true
 eval_methods:
 - ours
 - local
@@ -19,6 +20,8 @@ eval_methods:
 - nodynamics
 - ours_es
 - ours_mappo_es
+- ours_mix
+- ours_clock
 - nearest
 - one
 - nearest_one

@@ -26,6 +26,7 @@ env:
   priority_dynamics: true
   action_mode: priority
   compile_kernels: false
+  fused_kernel: true
 method:
   name: nocom
   policy: learned
@@ -51,6 +52,7 @@ algo:
   lr: 0.0003
   lr_end: 0.0003
   gamma: 0.99
+  step_cost: 0.0
   gae_lambda: 0.95
   clip_epsilon: 0.2
   clip_value: true
@@ -61,9 +63,11 @@ algo:
   max_grad_norm: 1.0
   depth: 4
   num_cells: 64
-  activation: tanh
+  activation: relu
   gates: continuous
+  stuck_clock: false
   critic_state: true
+  extra_cells: []
 seed: 0
 device: cpu
 logger: csv

@@ -26,6 +26,7 @@ env:
   priority_dynamics: true
   action_mode: priority
   compile_kernels: false
+  fused_kernel: true
 method:
   name: ours
   policy: learned
@@ -34,6 +35,14 @@ method:
   priority_dynamics: true
   stuck_threshold: 1.0
 algo:
+  es_iterations: 0
+  es_frames: 0
+  es_pairs: 6
+  es_sigma: 0.003
+  es_lr: 0.0005
+  es_trials: 300
+  es_failure_time: 1500.0
+  es_eval_every: 5
   name: mappo
   num_envs: 256
   rollout_steps: 64
@@ -43,6 +52,7 @@ algo:
   lr: 0.0003
   lr_end: 0.0003
   gamma: 0.99
+  step_cost: 0.0
   gae_lambda: 0.95
   clip_epsilon: 0.2
   clip_value: true
@@ -53,9 +63,11 @@ algo:
   max_grad_norm: 1.0
   depth: 4
   num_cells: 64
-  activation: tanh
+  activation: relu
   gates: continuous
+  stuck_clock: false
   critic_state: true
+  extra_cells: []
 seed: 0
 device: cpu
 logger: csv
@@ -64,6 +76,6 @@ eval_trials: 200
 eval_horizon: 600
 eval_seed: 1000003
 checkpoint_every: 1000000
-resume: true
+resume: false
 progress: false
 threads: 1
