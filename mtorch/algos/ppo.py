@@ -73,17 +73,15 @@ class PPO:
 
     def __init__(self, algo: PPOConfig, envs: list[TransportEnv], device: str) -> None:
         self.algo, self.env = algo, envs[0]
-        self.architecture = {  # what load_actor rebuilds the actor from
-            "kind": "stochastic",
+        self.actor_args = {  # make_stochastic_actor's, for every cell's team size
             "depth": algo.depth,
             "num_cells": algo.num_cells,
             "gates": algo.gates,
             "activation": algo.activation,
             "stuck_clock": algo.stuck_clock,
         }
-        self.actor = make_stochastic_actor(
-            self.env, algo.depth, algo.num_cells, algo.gates, algo.activation, algo.stuck_clock
-        ).to(device)
+        self.architecture = {"kind": "stochastic", **self.actor_args}  # what load_actor reads
+        self.actor = make_stochastic_actor(self.env, **self.actor_args).to(device)
         self.cells = [self._cell(env, device) for env in envs]
         parameters = dict.fromkeys(p for cell in self.cells for p in cell.loss.parameters())
         self.parameters = list(parameters)  # the actor's once, then each cell's value
@@ -104,9 +102,7 @@ class PPO:
         algo = self.algo
         actor = self.actor
         if env.cfg.n_robots != self.env.cfg.n_robots:
-            wrapper = make_stochastic_actor(
-                env, algo.depth, algo.num_cells, algo.gates, algo.activation, algo.stuck_clock
-            )
+            wrapper = make_stochastic_actor(env, **self.actor_args)
             actor = tie_actor(self.actor, wrapper.to(device))
         value = make_value(
             env,
