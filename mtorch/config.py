@@ -375,6 +375,14 @@ class PPOConfig(ESPhase):
     """Entropy bonus at the start."""
     entropy_coef_end: float = 0.001
     """Entropy bonus at the end of the budget (linear schedule)."""
+    concentration_scale: float = 1.0
+    """Multiplies both concentrations of the policy's Betas at the start [ours]: the same mean
+    action, a sampling noise about this many times smaller in variance."""
+    concentration_scale_end: float = 1.0
+    """The multiplier at the end of the budget (geometric schedule): above 1, the learner's own
+    actions approach the mean action that evaluation scores, so a stall that only the noise
+    breaks comes to cost it return. Checkpoints keep the multiplier they were saved at, which
+    ``mtorch-eval action=sample`` samples with."""
     critic_coef: float = 0.5
     """Weight of the value loss."""
     normalize_advantage: bool = True
@@ -417,7 +425,14 @@ class PPOConfig(ESPhase):
                 f"algo.num_cells={self.num_cells!r} must be >= 1 and "
                 f"algo.total_frames={self.total_frames!r} >= 0"
             )
-        for name in ("lr", "lr_end", "clip_epsilon", "max_grad_norm"):
+        for name in (
+            "lr",
+            "lr_end",
+            "clip_epsilon",
+            "max_grad_norm",
+            "concentration_scale",
+            "concentration_scale_end",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be > 0")
         for name in ("gamma", "gae_lambda"):
@@ -474,6 +489,12 @@ class PPOConfig(ESPhase):
         done = min(frames / max(self.total_frames, 1), 1.0)
         lr = self.lr + (self.lr_end - self.lr) * done
         return lr, self.entropy_coef + (self.entropy_coef_end - self.entropy_coef) * done
+
+    def concentration_scale_at(self, frames: int) -> float:
+        """The Betas' concentration multiplier after ``frames`` frames: geometric over the budget."""
+        done = min(frames / max(self.total_frames, 1), 1.0)
+        start, end = self.concentration_scale, self.concentration_scale_end
+        return start * (end / start) ** done
 
 
 @dataclass

@@ -61,6 +61,7 @@ def weights(path) -> dict[str, torch.Tensor]:
         ["algo.gates=continuous", "algo.critic_state=true"],
         ["algo.extra_cells=[[3,4]]"],
         ["algo.stuck_clock=true"],
+        ["algo.concentration_scale=3", "algo.concentration_scale_end=3"],
     ],
 )
 def test_resume_is_bit_identical(tmp_path, extra):
@@ -229,6 +230,7 @@ def test_structured_action_distribution():
         ("algo.gamma=1.5", "algo.gamma=1.5"),
         ("algo.epochs=0", "algo.epochs=0"),
         ("algo.step_cost=-0.1", "algo.step_cost=-0.1"),
+        ("algo.concentration_scale_end=0", "algo.concentration_scale_end=0"),
         ("algo.es_iterations=2 algo.stuck_clock=true", "algo.es_iterations=0, not 2"),
         ("algo.name=vdn", "algo.name='vdn'"),
         ("algo.extra_cells=[[6]]", r"entry \[6\]"),
@@ -276,6 +278,40 @@ def test_schedules_are_linear_over_the_budget():
     assert math.isclose(lr, 5.5e-4) and math.isclose(entropy, 0.05)
     lr, entropy = algo.schedule(500)
     assert math.isclose(lr, 1e-4) and entropy == 0.0
+
+
+def test_concentration_scale_keeps_the_mean_and_narrows_the_samples():
+    param = torch.randn(4000, 3, 8)
+    wide = StructuredAction(param, n_beta=4, n_bernoulli=0)
+    narrow = StructuredAction(param, n_beta=4, n_bernoulli=0, concentration_scale=10.0)
+    assert torch.allclose(wide.deterministic_sample, narrow.deterministic_sample)
+    spread = [(d.sample() - d.deterministic_sample).pow(2).mean() for d in (wide, narrow)]
+    assert spread[1] < spread[0] / 5
+    algo = PPOConfig(total_frames=100, concentration_scale=1, concentration_scale_end=100)
+    scales = [round(algo.concentration_scale_at(f), 6) for f in (0, 50, 100, 200)]
+    assert scales == [1, 10, 100, 100]
+
+
+def test_the_concentration_schedule_reaches_the_collector_and_the_checkpoint(tmp_path):
+    cfg = compose_ppo(["algo.concentration_scale_end=1000"])
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=4, seed=0)
+    learner = ppo.PPO(cfg.algo, [env], "cpu")
+    learner.start()
+    learner.step()
+    scale = learner.actor_args["concentration_scale"]
+    assert math.isclose(float(scale), cfg.algo.concentration_scale_at(learner.frames), rel_tol=1e-6)
+    scale.fill_(1e7)  # the collector acts with the learner's actor: its actions become the mean
+    data = next(learner.cells[0].batches)
+    learner.close()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        mean = learner.actor(data.exclude(env.action_key)).get(env.action_key)
+    assert (data.get(env.action_key) - mean).abs().max() < 1e-2
+    train(cfg, tmp_path)
+    saved = torch.load(tmp_path / "checkpoints" / "actor.pt", weights_only=True)
+    assert math.isclose(saved["architecture"]["concentration_scale"], 1000, rel_tol=1e-5)
+    actor = load_actor(tmp_path / "checkpoints" / "actor.pt", cfg.method.env_config(cfg.env))
+    kwargs = actor.module[1].distribution_kwargs
+    assert math.isclose(float(kwargs["concentration_scale"]), 1000, rel_tol=1e-5)
 
 
 def test_stored_log_prob_matches_the_distribution():

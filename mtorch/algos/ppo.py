@@ -10,7 +10,9 @@ Each iteration, as in the algorithm box of Yu et al. (2022):
 3. ``epochs`` passes over the batch in shuffled minibatches step ``MAPPOLoss`` (centralised
    value) or ``IPPOLoss`` (per-robot value): clipped ratio, clipped value targets, entropy bonus,
    advantages standardised per minibatch, the gradient clipped;
-4. the learning rate and the entropy bonus follow linear schedules over the budget.
+4. the learning rate and the entropy bonus follow linear schedules over the budget, and the
+   Betas' concentration multiplier (``algo.concentration_scale``, 1 by default) a geometric one,
+   changed between batches so that each batch is updated under the policy that collected it.
 
 ``algo.step_cost`` [ours] subtracts a constant from every reward the learner sees (after the
 unshaped returns are logged): the shaped return prices each step before the last delivery.
@@ -79,8 +81,9 @@ class PPO:
             "gates": algo.gates,
             "activation": algo.activation,
             "stuck_clock": algo.stuck_clock,
+            # one 0-d tensor in every cell's actor, set in place by the schedule
+            "concentration_scale": torch.tensor(algo.concentration_scale_at(0)),
         }
-        self.architecture = {"kind": "stochastic", **self.actor_args}  # what load_actor reads
         self.actor = make_stochastic_actor(self.env, **self.actor_args).to(device)
         self.cells = [self._cell(env, device) for env in envs]
         parameters = dict.fromkeys(p for cell in self.cells for p in cell.loss.parameters())
@@ -132,6 +135,12 @@ class PPO:
         )
         loss.make_value_estimator(ValueEstimators.GAE, gamma=algo.gamma, lmbda=algo.gae_lambda)
         return Cell(env, actor, value, loss, EpisodeReturns(env.num_envs, device))
+
+    @property
+    def architecture(self) -> dict:
+        """What load_actor reads: the actor's arguments, the multiplier as it is now."""
+        scale = float(self.actor_args["concentration_scale"])
+        return {"kind": "stochastic", **self.actor_args, "concentration_scale": scale}
 
     @property
     def envs(self) -> list[TransportEnv]:
@@ -208,10 +217,14 @@ class PPO:
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + grad_norm.item()
                 self.optimiser.step()
         self.timers["update"] += time.perf_counter() - tick
+        scale = self.actor_args["concentration_scale"]
+        scale.fill_(algo.concentration_scale_at(self.frames))  # for the next batch
         metrics = {
             f"train/{k}": v / max(steps if k == "grad_norm" else terms, 1) for k, v in sums.items()
         }
         metrics.update({"train/lr": lr, "train/entropy_coef": entropy_coef, **stats})
+        if algo.concentration_scale != 1 or algo.concentration_scale_end != 1:
+            metrics["train/concentration_scale"] = float(scale)
         return metrics
 
     def summary(self) -> dict[str, float]:
@@ -244,3 +257,4 @@ class PPO:
             cell.returns.load_state_dict(saved["returns"])
         self.optimiser.load_state_dict(state["optimiser"])
         self.frames = state["frames"]
+        self.actor_args["concentration_scale"].fill_(self.algo.concentration_scale_at(self.frames))

@@ -35,14 +35,23 @@ class StructuredAction(D.Distribution):
     ``param`` [*B, N, P] is the network output: two concentration logits per Beta dimension, then
     one logit per Bernoulli gate. ``n_beta`` dimensions are Beta, the remaining ``n_bernoulli``
     (0 or 2) are Bernoulli. ``log_prob`` and ``entropy`` sum over the action's dimensions, so they
-    are per robot, [*B, N].
+    are per robot, [*B, N]. ``concentration_scale`` multiplies both concentrations of every Beta:
+    the same mean, a variance about that many times smaller (a sampling temperature).
     """
 
     arg_constraints: ClassVar[dict] = {}
     has_rsample = False
 
-    def __init__(self, param: torch.Tensor, n_beta: int, n_bernoulli: int) -> None:
-        concentration = 1.0 + nn.functional.softplus(param[..., : 2 * n_beta])
+    def __init__(
+        self,
+        param: torch.Tensor,
+        n_beta: int,
+        n_bernoulli: int,
+        concentration_scale: float | torch.Tensor = 1.0,
+    ) -> None:
+        concentration = concentration_scale * (
+            1.0 + nn.functional.softplus(param[..., : 2 * n_beta])
+        )
         self.beta = D.Beta(concentration[..., :n_beta], concentration[..., n_beta:])
         self.gate = D.Bernoulli(logits=param[..., 2 * n_beta :]) if n_bernoulli else None
         self.n_beta = n_beta
@@ -113,11 +122,13 @@ def make_stochastic_actor(
     gates: str = "bernoulli",
     activation: str = "tanh",
     stuck_clock: bool = False,
+    concentration_scale: float | torch.Tensor = 1.0,
 ) -> ProbabilisticActor:
     """π(a_i | o_i): one MultiAgentMLP shared by every robot, with the :class:`StructuredAction`
     head. Writes the action and its log-probability (``LOG_PROB``, [*B, N]). With
     ``stuck_clock`` the network also reads the robot's stuck clock [ours]
-    (:class:`ClockedNetwork`)."""
+    (:class:`ClockedNetwork`). ``concentration_scale`` sharpens the Betas (not their means); a
+    0-d tensor is held, not copied, so that training can change it in place."""
     cfg: TransportConfig = env.cfg
     obs_dim = env.full_observation_spec_unbatched[OBS].shape[-1]
     action_spec = env.full_action_spec_unbatched[env.action_key]
@@ -142,7 +153,11 @@ def make_stochastic_actor(
         out_keys=[env.action_key],
         spec=action_spec,
         distribution_class=StructuredAction,
-        distribution_kwargs={"n_beta": n_beta, "n_bernoulli": n_bernoulli},
+        distribution_kwargs={
+            "n_beta": n_beta,
+            "n_bernoulli": n_bernoulli,
+            "concentration_scale": torch.as_tensor(concentration_scale, dtype=torch.float32),
+        },
         return_log_prob=True,
         log_prob_key=LOG_PROB,
     )
