@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,9 +149,22 @@ class EvalConfig:
     ExplorationType.DETERMINISTIC: the mode or mean of its distribution), or "sample", actions
     drawn from it (ExplorationType.RANDOM), from a stream seeded by ``seed``, the cell and the
     training seed, so a run is reproducible. Every results row names it (column ``action``)."""
+    concentration_scale: float | None = None
+    """With ``action=sample``: every learned stochastic actor's Beta concentrations multiplied by
+    this factor (> 0) instead of its checkpoint's own (1 unless trained with
+    ``algo.concentration_scale``): the same mean action, samples about that many times less
+    spread, between ``sample`` (1) and ``mean`` (the limit). Rows name it in ``action``
+    (``sample x30``). None: as trained."""
     allow_method_mismatch: bool = False
     """Evaluate a checkpoint even when the method it was trained as (its stored variant flags)
     is not the method it is evaluated as."""
+
+    @property
+    def action_label(self) -> str:
+        """The ``action`` column of a learned method's rows: mean, sample or sample x<scale>."""
+        if self.concentration_scale is None:
+            return self.action
+        return f"{self.action} x{self.concentration_scale:g}"
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -159,6 +173,16 @@ class EvalConfig:
             raise ValueError(f"jobs={self.jobs!r} and threads={self.threads!r} must be >= 1")
         if self.action not in ACTIONS:
             raise ValueError(f"action={self.action!r} must be one of {ACTIONS}")
+        if self.concentration_scale is not None:
+            if not math.isfinite(self.concentration_scale) or self.concentration_scale <= 0:
+                raise ValueError(
+                    f"concentration_scale={self.concentration_scale!r} must be a finite number > 0"
+                )
+            if self.action != "sample":
+                raise ValueError(
+                    f"concentration_scale={self.concentration_scale!r} sharpens sampled actions: "
+                    f"it needs action=sample, not action={self.action!r}"
+                )
         unknown = [m for m in self.methods if m not in self.method_defs]
         if unknown:
             raise ValueError(f"methods={unknown} unknown; known: {sorted(self.method_defs)}")

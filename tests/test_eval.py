@@ -369,19 +369,23 @@ def _stochastic_checkpoint(directory, name: str, method: MethodConfig, seed: int
     return path
 
 
-def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval, tmp_path):
-    _stochastic_checkpoint(tmp_path, "ours", MethodConfig())
-    overrides = [
+def _tiny_ours_and_nearest(checkpoint_dir) -> list[str]:
+    """Overrides of a tiny evaluation of ``checkpoint_dir``'s Ours seed 0 beside Nearest."""
+    return [
         "trials=4",
         "jobs=1",
         "methods=[ours,nearest]",
         "train_seeds=[0]",
-        f"checkpoint_dir={tmp_path}",
+        f"checkpoint_dir={checkpoint_dir}",
         "grid@grids.A=train_cell",
         "~grids.B",
         "env.horizon=30",
-        "per_trial=true",
     ]
+
+
+def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval, tmp_path):
+    _stochastic_checkpoint(tmp_path, "ours", MethodConfig())
+    overrides = [*_tiny_ours_and_nearest(tmp_path), "per_trial=true"]
     cfg = to_typed(compose_eval([*overrides, "action=sample"]), EvalConfig)
     first = evaluate(cfg, tmp_path / "a")
     again = evaluate(cfg, tmp_path / "b")
@@ -399,6 +403,50 @@ def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval,
         outcomes(first.query("method == 'nearest'")).drop(columns="action"),
         outcomes(mean.query("method == 'nearest'")).drop(columns="action"),
     )
+
+
+def test_concentration_scale_sharpens_samples_around_the_same_mean(compose_eval, tmp_path):
+    from mtorch.modules.actor import load_actor
+
+    path = _stochastic_checkpoint(tmp_path, "ours", MethodConfig())
+    cfg = TransportConfig()
+    env = TransportEnv(cfg, num_envs=64, seed=0)
+    td = env.reset()
+    spread, mean = {}, {}
+    for scale in (None, 1.0, 100.0):
+        with torch.no_grad():
+            dist = load_actor(path, cfg, concentration_scale=scale).get_dist(td.clone())
+            torch.manual_seed(0)
+            mean[scale] = dist.deterministic_sample
+            beta = slice(0, dist.n_beta)  # the gates of this checkpoint are Bernoulli
+            spread[scale] = (dist.sample() - mean[scale])[..., beta].abs().mean()
+    assert spread[None] == spread[1.0]  # the checkpoint's own factor is 1
+    assert spread[100.0] < spread[1.0] / 5
+    torch.testing.assert_close(mean[100.0], mean[1.0])
+
+    overrides = [*_tiny_ours_and_nearest(tmp_path), "action=sample"]
+    plain = evaluate(to_typed(compose_eval(overrides), EvalConfig), tmp_path / "plain")
+    one = evaluate(to_typed(compose_eval([*overrides, "concentration_scale=1"]), EvalConfig))
+    sharp = evaluate(to_typed(compose_eval([*overrides, "concentration_scale=30"]), EvalConfig))
+    assert dict(zip(sharp.method, sharp.action)) == {"ours": "sample x30", "nearest": "scripted"}
+    assert set(one.action) == {"sample x1", "scripted"}
+    pd.testing.assert_frame_equal(
+        outcomes(one).drop(columns="action"), outcomes(plain).drop(columns="action")
+    )
+
+
+@pytest.mark.parametrize(
+    "overrides, named",
+    [
+        (["action=sample", "concentration_scale=0"], "concentration_scale=0"),
+        (["action=sample", "concentration_scale=-2"], "concentration_scale=-2"),
+        (["action=sample", "concentration_scale=inf"], "concentration_scale=inf"),
+        (["concentration_scale=30"], "action='mean'"),
+    ],
+)
+def test_bad_concentration_scale_fails_naming_it(compose_eval, overrides, named):
+    with pytest.raises(ValueError, match=re.escape(named)):
+        to_typed(compose_eval(overrides), EvalConfig)
 
 
 # --------------------------------------------------------------------------------------------

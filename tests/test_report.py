@@ -518,6 +518,17 @@ def test_summary_is_readable_at_100_columns():
     assert "| ours " in summary and " / " in summary
 
 
+def test_summary_says_how_the_learned_rows_acted():
+    results, _ = report.read_published(REFERENCE)
+    assert "learned methods (mean action)" in report.summary_markdown(report.aggregate(results))
+    learned = results["seed"].notna()
+    sampled = results.assign(action=results["action"].where(~learned, "sample x30"))
+    agg = report.aggregate(sampled)
+    assert set(agg.loc[agg["seeds"] > 0, "action"]) == {"sample x30"}
+    summary = " ".join(report.summary_markdown(agg).split())
+    assert "learned methods (sampled actions, Beta concentrations x30)" in summary
+
+
 def test_results_page_shows_the_stats_tables_a_report_has(results, tmp_path):
     oracle = results[results.method == "nearest_one"].assign(method="oracle")
     oracle["TT"] = oracle["TT"] - 10.0

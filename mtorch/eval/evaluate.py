@@ -543,7 +543,7 @@ def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFr
                         k: torch.from_numpy(v) for k, v in trials[(name, n, m, p, seed)].items()
                     }
                     key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": seed}
-                    action = cfg.action if learned else SCRIPTED_ACTION
+                    action = cfg.action_label if learned else SCRIPTED_ACTION
                     outcome = {"trials": cfg.trials, **summarize(cell), "wall_s": walls[(n, m)]}
                     rows.append({**key, "action": action, **outcome})
                     if cfg.per_trial:
@@ -619,6 +619,7 @@ def _run_batch(cfg: EvalConfig, batch: Batch) -> tuple[dict[tuple, dict[str, np.
                 train_seed=seed,
                 device=cfg.device,
                 allow_method_mismatch=cfg.allow_method_mismatch,
+                concentration_scale=cfg.concentration_scale,
             )
             if getattr(policy, "generator", None) is None:
                 reusable[(name, seed)] = policy

@@ -49,20 +49,24 @@ def aggregate(results: pd.DataFrame) -> pd.DataFrame:
     TT (s) and t_a (s) (and the :data:`DIAGNOSTICS` that ``results`` has) the mean over seeds and
     ``<metric>_ci``, the Student t half-width of the 95% interval (NaN for fewer than two seeds).
     TT and t_a of a seed with no successful trial are NaN and left out of their mean. Rows keep
-    the order of first appearance in ``results``.
+    the order of first appearance in ``results``. Where ``results`` has the ``action`` column,
+    each row keeps it (how the method acted; mtorch-eval writes one per method).
     """
     metrics = _metrics(results)
+    actions = ["action"] if "action" in results.columns else []
     groups = results.groupby([*CELL, "method"], sort=False, dropna=False)
     rows = []
     for key, group in groups:
         row = dict(zip([*CELL, "method"], key, strict=True))
+        if actions:
+            row["action"] = "/".join(sorted(group["action"].astype(str).unique()))
         row["seeds"] = int(group["seed"].notna().sum())
         row["trials"] = int(group["trials"].iloc[0])
         for metric in metrics:
             row[metric] = group[metric].astype(float).mean()
             row[f"{metric}_ci"] = ci_halfwidth(group[metric])
         rows.append(row)
-    columns = [*CELL, "method", "seeds", "trials"]
+    columns = [*CELL, "method", *actions, "seeds", "trials"]
     columns += [name for metric in metrics for name in (metric, f"{metric}_ci")]
     return pd.DataFrame(rows, columns=columns)
 
@@ -524,12 +528,22 @@ def _ci(halfwidth: float) -> str:
     return "--" if pd.isna(halfwidth) else f"{halfwidth:.2f}"
 
 
+ACTION_WORDS = {"mean": "mean action", "sample": "sampled actions"}
+"""How the summary names the ``action`` of the learned rows."""
+
+
 def _seed_note(agg: pd.DataFrame) -> str:
-    """ "; learned methods act with their mean action: ours, local: mean over 1 training seed;
-    ours_es: 3." — the seeds behind each learned row, grouped by their number."""
+    """ "; learned methods (mean action) averaged over ours, local: 1 training seed; ours_es:
+    3." — how the learned rows acted and the seeds behind each, grouped by their number."""
     learned = agg[agg["seeds"] > 0].groupby("method", sort=False)["seeds"].max()
     if learned.empty:
         return "."
+    acted = agg.loc[agg["seeds"] > 0, "action"] if "action" in agg else pd.Series(["mean"])
+    words = []
+    for action in dict.fromkeys(acted.astype(str)):
+        kind, _, scale = action.partition(" x")
+        word = ACTION_WORDS.get(kind, action)
+        words.append(f"{word}, Beta concentrations x{scale}" if scale else word)
     groups: dict[int, list[str]] = {}
     for method, seeds in learned.items():
         groups.setdefault(int(seeds), []).append(str(method))
@@ -537,7 +551,7 @@ def _seed_note(agg: pd.DataFrame) -> str:
         f"{', '.join(names)}: {n} training seed{'s' if n > 1 else ''}"
         for n, names in groups.items()
     ]
-    return "; learned methods (mean action) averaged over " + "; ".join(parts) + "."
+    return f"; learned methods ({'; '.join(words)}) averaged over " + "; ".join(parts) + "."
 
 
 def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> str:

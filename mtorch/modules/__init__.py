@@ -25,12 +25,14 @@ def make_policy(
     train_seed: int | None = None,
     device: str = "cpu",
     allow_method_mismatch: bool = False,
+    concentration_scale: float | None = None,
 ) -> TensorDictModuleBase:
     """The policy that acts for ``method`` in an env configured by ``env_cfg``.
 
     A learned method loads its actor from ``checkpoint_path(checkpoint_dir, name, train_seed)``
     after :func:`read_checkpoint` and :func:`check_method` accepted the file (a ValueError when
-    it was trained as another method, unless ``allow_method_mismatch``).
+    it was trained as another method, unless ``allow_method_mismatch``); a stochastic actor's
+    Beta concentrations are multiplied by ``concentration_scale`` instead of its saved factor.
     """
     if method.policy == "nearest_one":
         return SCRIPTED["nearest_one"](method.stuck_threshold, generator=generator)
@@ -42,7 +44,7 @@ def make_policy(
 
     path = checkpoint_path(checkpoint_dir, name, train_seed)
     check_method(read_checkpoint(path), name, method, path, allow_method_mismatch)
-    return load_actor(path, env_cfg, device=device)
+    return load_actor(path, env_cfg, device=device, concentration_scale=concentration_scale)
 
 
 def checkpoint_path(checkpoint_dir: str | Path, name: str, train_seed: int | None) -> Path:

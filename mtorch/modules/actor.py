@@ -163,8 +163,15 @@ def observation_signature(cfg: TransportConfig) -> dict:
     }
 
 
-def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
+def load_actor(
+    path: str | Path,
+    env_cfg: TransportConfig,
+    device: str = "cpu",
+    concentration_scale: float | None = None,
+):
     """The actor of checkpoint ``path``, rebuilt for an env configured by ``env_cfg`` (any N, M).
+    A stochastic actor's Beta concentrations are multiplied by ``concentration_scale`` where it
+    is given, by the factor saved with it otherwise; a deterministic actor ignores it.
 
     Raises FileNotFoundError when there is no checkpoint, and ValueError when the checkpoint's
     observation layout differs from the env's.
@@ -179,6 +186,8 @@ def load_actor(path: str | Path, env_cfg: TransportConfig, device: str = "cpu"):
     if architecture.pop("kind", "deterministic") == "stochastic":  # trained on-policy (PPO)
         from mtorch.modules.policy import make_stochastic_actor
 
+        if concentration_scale is not None:
+            architecture["concentration_scale"] = concentration_scale
         actor = make_stochastic_actor(env, **architecture)
     else:  # checkpoints older than action_margin get make_actor's default, 0: the range they had
         actor = make_actor(env, **architecture)

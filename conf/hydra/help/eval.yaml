@@ -19,6 +19,7 @@ template: |-
     mtorch-eval grid@grids.A=train_cell '~grids.B'            # only the training cell
     mtorch-eval methods=[ours,local] checkpoint_dir=outputs/train/es train_seeds=[0]
     mtorch-eval methods=[ours] action=sample per_trial=true   # sampled actions, seeded
+    mtorch-eval methods=[ours] action=sample concentration_scale=30   # sharper samples
 
   == Config groups (group=option) ==
     grid@grids.A, grid@grids.B   a, b, c, train_cell ('~grids.B' drops a grid;
@@ -31,7 +32,7 @@ template: |-
 
   == Frequent keys ==
     trials, seed, jobs, threads, train_seeds, checkpoint_dir, per_trial, device,
-    action (mean, sample), allow_method_mismatch, grids.A.n_objects, grids.B.heavy_prob,
-    env.<field>
+    action (mean, sample), concentration_scale, allow_method_mismatch, grids.A.n_objects,
+    grids.B.heavy_prob, env.<field>
 
   ${hydra.help.footer}
