@@ -645,3 +645,9 @@ def test_report_of_any_results_folder_leaves_the_docs_alone(tmp_path, capsys):
     assert str(folder / "grid_a.md") in written and str(folder / "report.md") in written
     assert all(path.startswith(str(folder)) for path in written)
     assert not (tmp_path / "no-repo").exists()
+
+
+def test_report_refuses_options_that_leave_nothing_to_write(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path), "--folder-only", "--no-figures"])
+    assert "--no-figures" in capsys.readouterr().err

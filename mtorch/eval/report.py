@@ -974,7 +974,10 @@ def parser():
 def main(argv: list[str] | None = None) -> None:
     """``python -m mtorch.eval.report <published dir> [--no-figures] [--folder-only]``:
     :func:`regenerate`."""
-    args = parser().parse_args(argv)
+    cli = parser()
+    args = cli.parse_args(argv)
+    if args.no_figures and args.folder_only:
+        cli.error("--no-figures skips the folder's report, --folder-only the docs: one of them")
     written = regenerate(
         args.reference, args.repo, figures_too=not args.no_figures, docs=not args.folder_only
     )
