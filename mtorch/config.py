@@ -109,6 +109,26 @@ class GridConfig:
 
 ACTIONS = ("mean", "sample")
 """How ``mtorch-eval`` lets a learned policy act (EvalConfig.action)."""
+
+
+def check_action(action: str, concentration_scale: float | None, prefix: str) -> None:
+    """A ValueError naming ``<prefix>action`` or ``<prefix>concentration_scale`` when they are
+    not a known action and, for sampled ones only, a finite factor > 0 (or None)."""
+    if action not in ACTIONS:
+        raise ValueError(f"{prefix}action={action!r} must be one of {ACTIONS}")
+    if concentration_scale is None:
+        return
+    if not math.isfinite(concentration_scale) or concentration_scale <= 0:
+        raise ValueError(
+            f"{prefix}concentration_scale={concentration_scale!r} must be a finite number > 0"
+        )
+    if action != "sample":
+        raise ValueError(
+            f"{prefix}concentration_scale={concentration_scale!r} sharpens sampled actions: "
+            f"it needs {prefix}action=sample, not {prefix}action={action!r}"
+        )
+
+
 GRID_AXES = ("n_robots", "n_objects", "heavy_prob")
 """The env fields an evaluation grid sets per cell."""
 
@@ -171,18 +191,7 @@ class EvalConfig:
             raise ValueError(f"trials={self.trials!r} must be >= 1")
         if self.jobs < 1 or self.threads < 1:
             raise ValueError(f"jobs={self.jobs!r} and threads={self.threads!r} must be >= 1")
-        if self.action not in ACTIONS:
-            raise ValueError(f"action={self.action!r} must be one of {ACTIONS}")
-        if self.concentration_scale is not None:
-            if not math.isfinite(self.concentration_scale) or self.concentration_scale <= 0:
-                raise ValueError(
-                    f"concentration_scale={self.concentration_scale!r} must be a finite number > 0"
-                )
-            if self.action != "sample":
-                raise ValueError(
-                    f"concentration_scale={self.concentration_scale!r} sharpens sampled actions: "
-                    f"it needs action=sample, not action={self.action!r}"
-                )
+        check_action(self.action, self.concentration_scale, "")
         unknown = [m for m in self.methods if m not in self.method_defs]
         if unknown:
             raise ValueError(f"methods={unknown} unknown; known: {sorted(self.method_defs)}")
@@ -546,6 +555,13 @@ class TrainConfig:
     """Horizon of those trials (steps); SPEC §4 evaluates at 600 s."""
     eval_seed: int = 1_000_003
     """Seed of the held-out evaluation trials (never a training seed)."""
+    eval_action: str = "mean"
+    """How the actor acts in those evaluations, which choose ``best.pt``: "mean", or "sample"
+    (an on-policy algorithm's stochastic actor; the draws come from a stream seeded by
+    ``eval_seed`` and the cell, the same at every evaluation), as mtorch-eval's ``action``."""
+    eval_concentration_scale: float | None = None
+    """With ``eval_action=sample``: the Betas' concentration factor in those evaluations, as
+    mtorch-eval's ``concentration_scale`` (None: the actor's own)."""
     checkpoint_every: int = 1_000_000
     """Frames between periodic checkpoints."""
     resume: bool = False
@@ -565,6 +581,12 @@ class TrainConfig:
         for name in ("eval_every", "checkpoint_every", "eval_trials", "eval_horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        check_action(self.eval_action, self.eval_concentration_scale, "eval_")
+        if self.eval_action == "sample" and not isinstance(self.algo, PPOConfig):
+            raise ValueError(
+                "eval_action=sample needs a stochastic actor (algo=mappo or algo=ippo); "
+                f"this algo's actor is deterministic ({type(self.algo).__name__})"
+            )
 
 
 def register_configs() -> None:

@@ -29,7 +29,7 @@ import yaml
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import set_exploration_type
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
@@ -37,9 +37,10 @@ from mtorch.algos import maddpg, ppo
 from mtorch.algos.es import EvolutionStrategies
 from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
 from mtorch.envs import TransportEnv
-from mtorch.eval.evaluate import evaluate_cell
+from mtorch.eval.evaluate import EXPLORATION, BlockPolicy, RNGStream, evaluate_cell, stream_seed
 from mtorch.io import atomic_write, atomic_write_text, crash_point, removed_if_left_empty
 from mtorch.modules.actor import observation_signature
+from mtorch.modules.policy import concentration_scaled
 
 register_configs()
 
@@ -271,17 +272,25 @@ def _evolve(learner, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters
 
 @torch.no_grad()
 def _evaluate(actors: list, cfg: TrainConfig, cells: list) -> dict[str, float]:
-    """SR and TT over held-out trials (SPEC §4), with the mean action, at each training cell
-    (``actors[i]`` acts in ``cells[i]``): ``eval/…`` at the first, ``eval/<N>x<M>/…`` at the
-    others, and with several cells ``select/SR``, ``select/TT``, their means, which choose
-    ``best.pt``."""
+    """SR and TT over held-out trials (SPEC §4), with the action ``cfg.eval_action`` says (the
+    mean by default), at each training cell (``actors[i]`` acts in ``cells[i]``): ``eval/…`` at
+    the first, ``eval/<N>x<M>/…`` at the others, and with several cells ``select/SR``,
+    ``select/TT``, their means, which choose ``best.pt``. Sampled actions draw from a private
+    stream, so the training RNG is untouched."""
     evaluation = {}
     prefixes = ["eval/"] + [f"eval/{c.n_robots}x{c.n_objects}/" for c in cells[1:]]
     for actor, cell, prefix in zip(actors, cells, prefixes, strict=True):
         eval_cfg = dataclasses.replace(cell, horizon=cfg.eval_horizon)
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        policy = actor
+        if cfg.eval_action == "sample":
+            key = stream_seed(cfg.eval_seed, cell.n_robots, cell.n_objects, cell.heavy_prob)
+            policy = BlockPolicy([actor], cfg.eval_trials, [RNGStream(key, cfg.device)])
+        with (
+            set_exploration_type(EXPLORATION[cfg.eval_action]),
+            concentration_scaled(actor, cfg.eval_concentration_scale),
+        ):
             result = evaluate_cell(
-                eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, actor, cfg.device
+                eval_cfg, cfg.method, cfg.eval_trials, cfg.eval_seed, policy, cfg.device
             )
         evaluation.update({prefix + k: v for k, v in result.items()})
     if len(cells) > 1:

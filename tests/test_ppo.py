@@ -14,9 +14,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from mtorch.algos import ppo
 from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
-from mtorch.envs import TransportEnv, advance
+from mtorch.envs import TransportConfig, TransportEnv, advance
 from mtorch.modules.actor import load_actor
-from mtorch.modules.policy import LOG_PROB, StructuredAction
+from mtorch.modules.policy import LOG_PROB, StructuredAction, concentration_scaled
 from mtorch.modules.scripted import HandsetPolicy
 from mtorch.train import train
 
@@ -236,6 +236,9 @@ def test_structured_action_distribution():
         ("algo.extra_cells=[[6]]", r"entry \[6\]"),
         ("algo.extra_cells=[[6,10,1.5]]", r"entry \[6, 10, 1.5\]"),
         ("algo.extra_cells=[[6.5,10]]", r"entry \[6.5, 10\]"),
+        ("eval_action=greedy", "eval_action='greedy'"),
+        ("eval_concentration_scale=30", "needs eval_action=sample"),
+        ("eval_action=sample eval_concentration_scale=-1", "eval_concentration_scale=-1"),
     ],
 )
 def test_bad_ppo_values_fail(override, match):
@@ -312,6 +315,41 @@ def test_the_concentration_schedule_reaches_the_collector_and_the_checkpoint(tmp
     actor = load_actor(tmp_path / "checkpoints" / "actor.pt", cfg.method.env_config(cfg.env))
     kwargs = actor.module[1].distribution_kwargs
     assert math.isclose(float(kwargs["concentration_scale"]), 1000, rel_tol=1e-5)
+
+
+def test_sampled_evaluations_choose_best_pt_and_leave_the_training_alone(tmp_path):
+    # two light objects and a long horizon: every trial ends, so TT tells the actions apart
+    easy = ["env.n_objects=2", "env.heavy_prob=0", "eval_horizon=300", "eval_trials=6"]
+    sample = ["eval_action=sample"]
+    runs = {
+        "mean": easy,
+        "sampled": easy + sample,
+        "again": easy + sample,
+        "sharp": easy + sample + ["eval_concentration_scale=30"],
+    }
+    metrics = {name: train(compose_ppo(o), tmp_path / name) for name, o in runs.items()}
+    assert all(m["eval/SR"] == 1 for m in metrics.values())
+    tt = {name: m["eval/TT"] for name, m in metrics.items()}
+    assert tt["sampled"] == tt["again"]  # seeded
+    assert tt["sampled"] != tt["mean"] and tt["sharp"] != tt["sampled"]
+    final = {name: weights(tmp_path / name / "checkpoints" / "actor.pt") for name in runs}
+    for name in ("sampled", "sharp"):  # the evaluations draw from their own stream
+        for key in final["mean"]:
+            assert torch.equal(final[name][key], final["mean"][key]), (name, key)
+    actor = ppo.PPO(compose_ppo([]).algo, [TransportEnv(TransportConfig(), 1)], "cpu").actor
+    factor = actor.module[1].distribution_kwargs["concentration_scale"]
+    with concentration_scaled(actor, 30.0):
+        assert float(factor) == 30
+    assert float(factor) == 1
+
+
+def test_sampled_evaluations_need_a_stochastic_actor():
+    overrides = ["algo=maddpg", "eval_action=sample"]
+    with (
+        pytest.raises(ValueError, match="eval_action=sample needs a stochastic actor"),
+        initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"),
+    ):
+        to_typed(compose("train", overrides=overrides), TrainConfig)
 
 
 def test_stored_log_prob_matches_the_distribution():

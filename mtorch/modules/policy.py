@@ -10,6 +10,7 @@ default) is the Beta mean and the more likely gate.
 
 from __future__ import annotations
 
+import contextlib
 from typing import ClassVar
 
 import torch
@@ -161,6 +162,27 @@ def make_stochastic_actor(
         return_log_prob=True,
         log_prob_key=LOG_PROB,
     )
+
+
+@contextlib.contextmanager
+def concentration_scaled(actor: nn.Module, scale: float | None):
+    """Within: the Betas of ``actor``'s head have their concentrations multiplied by ``scale``
+    instead of the actor's own factor (None: left as they are). The factor is the 0-d tensor the
+    head holds, so every actor that shares it (each cell's, in training) sees the change."""
+    held = [
+        module.distribution_kwargs["concentration_scale"]
+        for module in actor.modules()
+        if "concentration_scale" in getattr(module, "distribution_kwargs", {})
+    ]
+    own = [factor.clone() for factor in held]
+    if scale is not None:
+        for factor in held:
+            factor.fill_(scale)
+    try:
+        yield actor
+    finally:
+        for factor, value in zip(held, own, strict=True):
+            factor.copy_(value)
 
 
 def tie_actor(actor: ProbabilisticActor, wrapper: ProbabilisticActor) -> ProbabilisticActor:

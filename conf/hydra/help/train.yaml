@@ -39,7 +39,8 @@ template: |-
 
   == Frequent keys ==
     seed, threads, device, logger (csv, tensorboard, wandb), resume, progress, eval_every,
-    eval_trials, algo.total_frames, algo.gates, algo.critic_state, algo.epochs, algo.lr,
-    algo.warm_start, algo.es_iterations, env.<field> (e.g. env.n_objects=8)
+    eval_trials, eval_action (mean, sample), eval_concentration_scale, algo.total_frames,
+    algo.gates, algo.critic_state, algo.epochs, algo.lr, algo.warm_start, algo.es_iterations,
+    env.<field> (e.g. env.n_objects=8)
 
   ${hydra.help.footer}
