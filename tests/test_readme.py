@@ -53,6 +53,12 @@ def entry_point(command: str) -> tuple[str | None, list[str]]:
     return None, words
 
 
+def _help(app: str) -> str:
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name=app, return_hydra_config=True)
+    return cfg.hydra.help.template
+
+
 COMMANDS = readme_commands()
 
 
@@ -76,6 +82,27 @@ def test_every_console_script_appears():
     "command", [c for c in COMMANDS if entry_point(c)[0] in APPS], ids=lambda c: c[:60]
 )
 def test_readme_command_composes(command):
+    assert_composes(command)
+
+
+def help_examples() -> list[str]:
+    """The example commands of each entry point's --help."""
+    commands = []
+    for app in APPS:
+        examples = _help(app).split("== Examples ==")[1].split("==")[0]
+        lines = [line.strip() for line in examples.splitlines()]
+        commands += [line for line in lines if line.startswith("mtorch-")]
+    return commands
+
+
+@pytest.mark.parametrize("command", help_examples(), ids=lambda c: c[:60])
+def test_help_example_composes(command):
+    assert_composes(command)
+
+
+def assert_composes(command: str) -> None:
+    """``command`` parses as its console script would parse it, and its config composes and
+    passes the schema (one job of a sweep)."""
     app, argv = entry_point(command)
     try:
         args = get_args_parser().parse_args(argv)  # what the console script's argparse does
@@ -125,12 +152,6 @@ GROUPS = {
     "reproduce": {"preset": "preset"},
 }
 """The config groups each --help lists (conf/<group>/ -> how the help names it)."""
-
-
-def _help(app: str) -> str:
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose(config_name=app, return_hydra_config=True)
-    return cfg.hydra.help.template
 
 
 @pytest.mark.parametrize("app", sorted(GROUPS))

@@ -18,8 +18,7 @@ template: |-
     mtorch-eval methods=[nearest,nearest_one] trials=20 jobs=2
     mtorch-eval grid@grids.A=train_cell '~grids.B'            # only the training cell
     mtorch-eval methods=[ours,local] checkpoint_dir=outputs/train/es train_seeds=[0]
-    mtorch-eval methods=[ours] action=sample per_trial=true   # sampled actions, seeded
-    mtorch-eval methods=[ours] action=sample concentration_scale=30   # sharper samples
+    mtorch-eval methods=[ours] action=sample concentration_scale=30  # sampled, sharper, seeded
 
   == Config groups (group=option) ==
     grid@grids.A, grid@grids.B   a, b, c, train_cell ('~grids.B' drops a grid;

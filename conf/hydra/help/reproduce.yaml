@@ -18,10 +18,10 @@ template: |-
     mtorch-reproduce                                   # preset=quick
     mtorch-reproduce preset=reference jobs=2 publish=outputs/reference
     mtorch-reproduce methods=[ours] seeds=[0] eval_methods=[ours,nearest_one]
-    mtorch-reproduce 'train_overrides=[algo.total_frames=32768]' 'eval_overrides=[trials=10]'
+    mtorch-reproduce 'train_overrides=["algo.total_frames=32768"]' 'eval_overrides=["trials=10"]'
 
   == Config groups (group=option) ==
-    preset          paper, quick, reference, reference_es
+    preset          paper, quick, reference, reference_es, reference_sampled
 
   == Keys ==
     methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, publish
