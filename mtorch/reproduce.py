@@ -251,7 +251,7 @@ def _run(module_and_args: list[str], log: Path) -> tuple[bool, Path]:
 def _report(cfg: ReproduceConfig, output_dir: Path) -> None:
     import pandas as pd
 
-    from mtorch.eval.report import write_report
+    from mtorch.eval.report import example_episode, write_report
     from mtorch.eval.training import read_curves
 
     results = pd.read_csv(output_dir / "eval" / "results.csv").astype({"seed": "Int64"})
@@ -264,33 +264,10 @@ def _report(cfg: ReproduceConfig, output_dir: Path) -> None:
         results,
         output_dir / "report",
         curves=curves,
-        episode=_example_episode(cfg, output_dir),
+        episode=example_episode(
+            output_dir / "train", cfg.methods[:1], cfg.seeds[0], output_dir / "eval" / "config.yaml"
+        ),
         trials=trials,
-    )
-
-
-def _example_episode(cfg: ReproduceConfig, output_dir: Path) -> dict | None:
-    """One episode at (N, M) = (6, 10) of the first trained method, seed 0 (for the figures)."""
-    import torch
-
-    from mtorch.config import MethodConfig
-    from mtorch.envs import TransportConfig
-    from mtorch.eval.figures import record_episode
-    from mtorch.modules import checkpoint_path, make_policy
-
-    if not cfg.methods:
-        return None
-    name, seed = cfg.methods[0], cfg.seeds[0]
-    path = checkpoint_path(output_dir / "train", name, seed)
-    if not path.is_file():
-        return None
-    method = MethodConfig(**torch.load(path, weights_only=True)["config"]["method"])
-    env_cfg = method.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
-    policy = make_policy(
-        name, method, env_cfg, checkpoint_dir=str(output_dir / "train"), train_seed=seed
-    )
-    return record_episode(
-        env_cfg, policy, seed=0, steps=env_cfg.horizon, method=name, train_seed=seed
     )
 
 

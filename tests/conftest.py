@@ -148,3 +148,27 @@ def random_actions() -> Callable[..., TensorDict]:
 def tiny_eval_cfg() -> EvalConfig:
     """The real ``conf/eval.yaml``, composed with TINY_EVAL_OVERRIDES and converted."""
     return to_typed(_compose_eval(TINY_EVAL_OVERRIDES), EvalConfig)
+
+
+def _stochastic_checkpoint(directory, name: str, method, seed: int = 0):
+    """A freshly initialised stochastic (PPO-style) actor saved as ``<dir>/<name>/seed<k>.pt``."""
+    from mtorch.modules.actor import observation_signature
+    from mtorch.modules.policy import make_stochastic_actor
+
+    cfg = method.env_config(TransportConfig())
+    torch.manual_seed(seed)
+    actor = make_stochastic_actor(TransportEnv(cfg, num_envs=1, seed=0), depth=1, num_cells=8)
+    path = directory / name / f"seed{seed}.pt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    architecture = {"kind": "stochastic", "depth": 1, "num_cells": 8}
+    config = {"method": dataclasses.asdict(method)}
+    payload = {"actor": actor.state_dict(), "signature": observation_signature(cfg)}
+    torch.save({**payload, "architecture": architecture, "config": config}, path)
+    return path
+
+
+@pytest.fixture
+def stochastic_checkpoint() -> Callable[..., object]:
+    """``stochastic_checkpoint(dir, name, method, seed=0)``: a freshly initialised stochastic
+    (PPO-style) actor saved as ``<dir>/<name>/seed<k>.pt``; returns its path."""
+    return _stochastic_checkpoint

@@ -352,23 +352,6 @@ def test_shrinking_and_fixed_points_leave_the_trials_unchanged():
 # --------------------------------------------------------------------------------------------
 
 
-def _stochastic_checkpoint(directory, name: str, method: MethodConfig, seed: int = 0):
-    """A freshly initialised stochastic (PPO-style) actor saved as ``<dir>/<name>/seed<k>.pt``."""
-    from mtorch.modules.actor import observation_signature
-    from mtorch.modules.policy import make_stochastic_actor
-
-    cfg = method.env_config(TransportConfig())
-    torch.manual_seed(seed)
-    actor = make_stochastic_actor(TransportEnv(cfg, num_envs=1, seed=0), depth=1, num_cells=8)
-    path = directory / name / f"seed{seed}.pt"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    architecture = {"kind": "stochastic", "depth": 1, "num_cells": 8}
-    config = {"method": dataclasses.asdict(method)}
-    payload = {"actor": actor.state_dict(), "signature": observation_signature(cfg)}
-    torch.save({**payload, "architecture": architecture, "config": config}, path)
-    return path
-
-
 def _tiny_ours_and_nearest(checkpoint_dir) -> list[str]:
     """Overrides of a tiny evaluation of ``checkpoint_dir``'s Ours seed 0 beside Nearest."""
     return [
@@ -383,8 +366,10 @@ def _tiny_ours_and_nearest(checkpoint_dir) -> list[str]:
     ]
 
 
-def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval, tmp_path):
-    _stochastic_checkpoint(tmp_path, "ours", MethodConfig())
+def test_sampled_actions_are_seeded_and_every_row_names_its_action(
+    compose_eval, stochastic_checkpoint, tmp_path
+):
+    stochastic_checkpoint(tmp_path, "ours", MethodConfig())
     overrides = [*_tiny_ours_and_nearest(tmp_path), "per_trial=true"]
     cfg = to_typed(compose_eval([*overrides, "action=sample"]), EvalConfig)
     first = evaluate(cfg, tmp_path / "a")
@@ -405,10 +390,12 @@ def test_sampled_actions_are_seeded_and_every_row_names_its_action(compose_eval,
     )
 
 
-def test_concentration_scale_sharpens_samples_around_the_same_mean(compose_eval, tmp_path):
+def test_concentration_scale_sharpens_samples_around_the_same_mean(
+    compose_eval, stochastic_checkpoint, tmp_path
+):
     from mtorch.modules.actor import load_actor
 
-    path = _stochastic_checkpoint(tmp_path, "ours", MethodConfig())
+    path = stochastic_checkpoint(tmp_path, "ours", MethodConfig())
     cfg = TransportConfig()
     env = TransportEnv(cfg, num_envs=64, seed=0)
     td = env.reset()

@@ -117,3 +117,27 @@ def test_a_recipe_method_is_not_trained_by_another_recipe(tmp_path):
     mixed = ReproduceConfig(methods=["ours_mappo_es"], seeds=[0], algo="mappo")
     with pytest.raises(ValueError, match="algo.es_iterations"):
         reproduce(mixed, tmp_path)
+
+
+def test_the_example_episode_acts_as_the_evaluation_did(stochastic_checkpoint, tmp_path):
+    from omegaconf import OmegaConf
+
+    from mtorch.config import MethodConfig
+    from mtorch.eval.figures import episode_title
+    from mtorch.eval.report import example_episode
+
+    stochastic_checkpoint(tmp_path / "train", "ours", MethodConfig())
+    evaluated = tmp_path / "eval" / "config.yaml"
+    evaluated.parent.mkdir()
+    episodes = []
+    for action, scale in [("mean", None), ("sample", 30.0), ("sample", 30.0)]:
+        OmegaConf.save({"action": action, "concentration_scale": scale}, evaluated)
+        episodes.append(example_episode(tmp_path / "train", ["local", "ours"], 0, evaluated))
+    mean, sampled, again = episodes
+    assert "(training seed 0, mean action)" in episode_title(mean)
+    assert "(training seed 0, sampled actions x30)" in episode_title(sampled)
+    assert (sampled["robot_pos"] == again["robot_pos"]).all()  # the draws are seeded
+    assert (
+        sampled["robot_pos"].shape != mean["robot_pos"].shape
+        or not (sampled["robot_pos"] == mean["robot_pos"]).all()
+    )

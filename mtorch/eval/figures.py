@@ -313,6 +313,7 @@ def record_episode(
     steps: int,
     method: str | None = None,
     train_seed: int | None = None,
+    action: str | None = None,
 ) -> dict[str, np.ndarray]:
     """Roll ``policy`` on one scenario (``num_envs=1``, seeded ``seed``) of ``env_cfg`` (the
     method's env config, e.g. ``MethodConfig.env_config(...)``) for at most ``steps`` steps,
@@ -322,7 +323,7 @@ def record_episode(
     ``selection`` [T+1, N], ``sends`` [T+1, N] and ``listens`` [T+1, N] (bool: d_i and σ_i of the
     period that ended there), ``dt`` (s per step), ``arena`` ([low, high], m) and ``capacity``
     (kg, one robot's load capacity: heavier objects need several robots), and for the figures'
-    titles ``method`` and ``train_seed`` (as given; None when unknown), ``seed`` (the trial seed)
+    titles ``method``, ``train_seed`` and ``action`` (as given; None when unknown), ``seed`` (the trial seed)
     and ``cell`` ((N, M, P))."""
     env = TransportEnv(env_cfg, num_envs=1, seed=seed)
     td = env.reset()
@@ -340,16 +341,22 @@ def record_episode(
     episode["arena"] = np.array([env_cfg.arena_low, env_cfg.arena_high])
     episode["capacity"] = float(env_cfg.capacity)
     episode["method"], episode["train_seed"], episode["seed"] = method, train_seed, seed
+    episode["action"] = action
     episode["cell"] = (env_cfg.n_robots, env_cfg.n_objects, float(env_cfg.heavy_prob))
     return episode
 
 
 def episode_title(episode: dict) -> str:
-    """What an episode figure shows: method (and training seed), cell and trial seed, as far as
-    ``episode`` records them."""
+    """What an episode figure shows: method (training seed, how it acted), cell and trial seed, as
+    far as ``episode`` records them."""
     method = episode.get("method") or "policy"
+    how = []
     if episode.get("train_seed") is not None:
-        method += f" (training seed {episode['train_seed']})"
+        how.append(f"training seed {episode['train_seed']}")
+    if episode.get("action"):
+        how.append(episode["action"])
+    if how:
+        method += f" ({', '.join(how)})"
     n, m = episode["robot_pos"].shape[1], episode["object_pos"].shape[1]
     cell = episode.get("cell")
     p = f", P={cell[2]:g}" if cell is not None else ""

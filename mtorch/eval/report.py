@@ -900,32 +900,53 @@ def update_docs(reference: Path, repo: Path) -> list[Path]:
     return [atomic_write_text(path, text) for path, text in render_docs(reference, repo).items()]
 
 
-def reference_episode(
-    reference: Path, method: str | None = None, train_seed: int = 0
+def example_episode(
+    checkpoint_dir: Path,
+    methods: list[str],
+    train_seed: int = 0,
+    evaluated: Path | None = None,
 ) -> dict | None:
-    """One episode at (N, M) = (6, 10) of the published ``method`` actor of ``train_seed``
-    (default: ``ours``, else ``ours_es``), trial seed 0, for the trajectory and priority figures
-    (None when it is not published)."""
+    """One episode at (N, M) = (6, 10), trial seed 0, of the first of ``methods`` whose actor of
+    ``train_seed`` is in ``checkpoint_dir`` (None when none is), for the trajectory and priority
+    figures. It acts as the evaluation whose resolved config is ``evaluated`` did: the mean
+    action, or sampled actions at its concentration scale, drawn from a seeded generator."""
     import torch
+    from omegaconf import OmegaConf
+    from torchrl.envs.utils import set_exploration_type
 
     from mtorch.config import MethodConfig
     from mtorch.envs import TransportConfig
+    from mtorch.eval.evaluate import EXPLORATION
     from mtorch.modules import checkpoint_path, make_policy
 
-    checkpoints = Path(reference) / "checkpoints"
-    candidates = [method] if method else ["ours", "ours_es"]
-    found = [m for m in candidates if checkpoint_path(checkpoints, m, train_seed).is_file()]
+    found = [m for m in methods if checkpoint_path(checkpoint_dir, m, train_seed).is_file()]
     if not found:
         return None
-    method, path = found[0], checkpoint_path(checkpoints, found[0], train_seed)
+    method, path = found[0], checkpoint_path(checkpoint_dir, found[0], train_seed)
+    acting = OmegaConf.load(evaluated) if evaluated and evaluated.is_file() else {}
+    action, scale = acting.get("action", "mean"), acting.get("concentration_scale")
     config = MethodConfig(**torch.load(path, weights_only=True)["config"]["method"])
     env_cfg = config.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
     policy = make_policy(
-        method, config, env_cfg, checkpoint_dir=str(checkpoints), train_seed=train_seed
+        method,
+        config,
+        env_cfg,
+        checkpoint_dir=str(checkpoint_dir),
+        train_seed=train_seed,
+        concentration_scale=scale,
     )
-    return figures.record_episode(
-        env_cfg, policy, seed=0, steps=env_cfg.horizon, method=method, train_seed=train_seed
-    )
+    acted = ACTION_WORDS[action] + (f" x{scale:g}" if action == "sample" and scale else "")
+    with set_exploration_type(EXPLORATION[action]), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)  # a sampled actor draws from the global generator
+        return figures.record_episode(
+            env_cfg,
+            policy,
+            seed=0,
+            steps=env_cfg.horizon,
+            method=method,
+            train_seed=train_seed,
+            action=acted,
+        )
 
 
 def regenerate(
@@ -946,7 +967,9 @@ def regenerate(
     trials = pd.read_csv(trials_csv).astype({"seed": "Int64"}) if trials_csv.is_file() else None
     written = []
     if figures_too:
-        episode = reference_episode(reference)
+        episode = example_episode(
+            reference / "checkpoints", ["ours", "ours_es"], 0, reference / "configs" / "eval.yaml"
+        )
         written += list(write_report(results, reference, curves, episode, phases, trials).values())
     return written + (update_docs(reference, repo) if docs else [])
 
