@@ -539,6 +539,21 @@ def test_results_page_shows_the_stats_tables_a_report_has(results, tmp_path):
     assert "## Beyond the study" not in report.results_page(report.aggregate(results), None, "f")
 
 
+def test_a_folders_report_names_the_folder_and_how_the_learned_rows_acted(results, tmp_path):
+    """report.md of a published sub-folder points at itself, not at outputs/reference, and says
+    that its learned rows were sampled, as the README summary does."""
+    learned = results["seed"].notna()
+    sampled = results.assign(action=learned.map({True: "sample x30", False: "mean"}))
+    folder = tmp_path / "sampled_selection"
+    page = report.write_report(sampled, folder)["report.md"].read_text()
+    intro = " ".join(page.split("\n\n")[2].split())
+    assert f"[`{folder.resolve()}/`](./)" in intro
+    assert "scored on their sampled actions, Beta concentrations x30" in intro
+    assert f"python -m mtorch.eval.report {folder.resolve()} --folder-only" in page
+    mean = report.write_report(results, tmp_path / "mean")["report.md"].read_text()
+    assert "scored on their mean action" in mean and "sampled" not in mean.split("\n\n")[2]
+
+
 def test_claims_take_ours_es_when_there_is_no_ours(agg):
     renamed = agg.assign(method=agg["method"].replace({"ours": "ours_es"}))
     assert report.claims(renamed) == report.claims(agg)
