@@ -554,6 +554,17 @@ def test_a_folders_report_names_the_folder_and_how_the_learned_rows_acted(result
     assert "scored on their mean action" in mean and "sampled" not in mean.split("\n\n")[2]
 
 
+def test_claim_1_short_line_names_where_local_keeps_its_sr():
+    """A short verdict of claim 1 that is not "Confirmed" names its cause, not only Ours' cells."""
+    results, _ = report.read_published(REFERENCE)
+    short = " ".join(" ".join(report.claims(report.aggregate(results), short=True)[:2]).split())
+    assert "**Partly confirmed**" in short and "local SR" not in short
+    steady = (results.method == "local") & (results.grid == "A") & (results.N == 6)
+    kept = results.assign(SR=results["SR"].where(~steady, 1.0))
+    short = " ".join(" ".join(report.claims(report.aggregate(kept), short=True)[:2]).split())
+    assert "**Refuted**" in short and "local SR 1.00→1.00 at N=6, M 4→10" in short
+
+
 def test_claims_take_ours_es_when_there_is_no_ours(agg):
     renamed = agg.assign(method=agg["method"].replace({"ours": "ours_es"}))
     assert report.claims(renamed) == report.claims(agg)

@@ -668,22 +668,24 @@ def claims(
 
     # 1. Nearest and Local lose SR as M and P grow; One, Nearest-one and Ours keep SR = 1
     if {"nearest", "local", "one", "nearest_one", "ours"} <= present:
-        falls, losing = [], True
+        falls, steady = [], []  # steady: where Nearest's or Local's SR does not fall
         for method in ("nearest", "local"):
             mine = cells[cells["method"] == method]
-            parts = []
+            parts, lines = [], []
             for label, sel, axis in (
                 ("N=3, M 4→10", (mine.grid == "A") & (mine.N == 3), "M"),
                 ("N=6, M 4→10", (mine.grid == "A") & (mine.N == 6), "M"),
             ):
-                line = mine[sel].sort_values(axis)
+                lines.append((label, mine[sel].sort_values(axis)))
+            lines.append(
+                ("P 0→1", agg[(agg.grid == "B") & (agg.method == method)].sort_values("P"))
+            )
+            for label, line in lines:
                 if len(line) > 1:
-                    parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} ({label})")
-                    losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
-            line = agg[(agg.grid == "B") & (agg.method == method)].sort_values("P")
-            if len(line) > 1:
-                parts.append(f"{line.SR.iloc[0]:.2f}→{line.SR.iloc[-1]:.2f} (P 0→1)")
-                losing &= bool(line.SR.iloc[-1] < line.SR.iloc[0])
+                    first, last = line.SR.iloc[0], line.SR.iloc[-1]
+                    parts.append(f"{first:.2f}→{last:.2f} ({label})")
+                    if not last < first:
+                        steady.append(f"{method} SR {first:.2f}→{last:.2f} at {label}")
             if parts:
                 falls.append(f"{method} SR {', '.join(parts)}")
         keep, full_cells = [], {}
@@ -694,13 +696,16 @@ def claims(
             if full_cells[method] < len(sr):
                 keep[-1] += f" (lowest {sr.min():.3f})"
         kept = all(np.isclose(cells[cells.method.isin(["one", "nearest_one", "ours"])].SR, 1.0))
+        losing = not steady
         verdict = (
             "Confirmed" if losing and kept else "Partly confirmed" if losing or kept else "Refuted"
         )
         found[1] = (
             verdict,
             f"{'; '.join(falls)}; {'; '.join(keep)}",
-            f"Ours solves every trial in {full_cells['ours']} of {n_cells} cells",
+            "; ".join(
+                [f"Ours solves every trial in {full_cells['ours']} of {n_cells} cells"] + steady
+            ),
         )
 
     # 2. One has the longest TT
