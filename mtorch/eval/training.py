@@ -226,8 +226,8 @@ def parser():
     parser = argparse.ArgumentParser(
         prog="python -m mtorch.eval.training",
         description="Claim 4 and convergence of a folder of training runs (<method>/seed<k>, "
-        "for example continued runs): each seed's final R1 and R2, their mean and 95%% CI over "
-        "seeds, and whether each method's held-out SR/TT is flat over the last 30%% of frames.",
+        "for example continued runs): each seed's final R1 and R2, their mean and 95% CI over "
+        "seeds, and whether each method's held-out SR/TT is flat over the last 30% of frames.",
     )
     parser.add_argument("runs", type=Path, help="folder holding <method>/seed<k> run folders")
     parser.add_argument(
