@@ -2,7 +2,9 @@
 
 Runs ``mtorch.train.train`` for ``--frames`` frames and prints collected frames/s, the update
 rate and the projected wall time of the study's budget (2e5 episodes x 150 steps = 3e7 frames).
-Target: that budget in at most 30 minutes on 2 CPU cores.
+Target: that budget in at most 30 minutes on 2 CPU cores. Also prints a checksum of the trained
+actor's parameters: a speed change that leaves the results as they were leaves it as it was
+(run this script against an older commit with ``PYTHONPATH=<its worktree>`` to compare).
 
     python benchmarks/train_throughput.py --algo maddpg --frames 400000
     python benchmarks/train_throughput.py --algo mappo --frames 262144 --threads 2
@@ -11,8 +13,10 @@ Target: that budget in at most 30 minutes on 2 CPU cores.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import tempfile
 import time
+from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_dir
@@ -65,6 +69,10 @@ def main() -> None:
         start = time.perf_counter()
         metrics = train(cfg, out)
         wall = time.perf_counter() - start
+        actor = torch.load(Path(out) / "checkpoints" / "actor.pt", weights_only=True)["actor"]
+    checksum = hashlib.sha256()
+    for name in sorted(actor):
+        checksum.update(actor[name].numpy().tobytes())
     frames = metrics["train/frames"]
     collect, update = metrics["time/collect_s"], metrics["time/update_s"]
     if isinstance(algo, PPOConfig):
@@ -93,6 +101,7 @@ def main() -> None:
         f"projected 3e7 frames  {projected / 60:>12.1f} min   (target {TARGET_MINUTES:.0f} min: "
         f"{verdict})"
     )
+    print(f"actor checksum        {checksum.hexdigest()[:16]}")
 
 
 if __name__ == "__main__":

@@ -97,12 +97,16 @@ class MADDPG:
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
         self.loss.value_estimator.set_keys(steps_to_next_obs=STEPS)
         self.target_update = SoftUpdate(self.loss, tau=algo.tau)
-        self.optimisers = {
+        self.optimisers = {  # foreach: bit for bit the per-tensor loop, faster (ppo.py)
             "actor": torch.optim.Adam(
-                self.loss.actor_network_params.flatten_keys().values(), lr=algo.actor_lr
+                self.loss.actor_network_params.flatten_keys().values(),
+                lr=algo.actor_lr,
+                foreach=True,
             ),
             "critic": torch.optim.Adam(
-                self.loss.value_network_params.flatten_keys().values(), lr=algo.critic_lr
+                self.loss.value_network_params.flatten_keys().values(),
+                lr=algo.critic_lr,
+                foreach=True,
             ),
         }
 

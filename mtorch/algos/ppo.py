@@ -88,7 +88,9 @@ class PPO:
         self.cells = [self._cell(env, device) for env in envs]
         parameters = dict.fromkeys(p for cell in self.cells for p in cell.loss.parameters())
         self.parameters = list(parameters)  # the actor's once, then each cell's value
-        self.optimiser = torch.optim.Adam(self.parameters, lr=algo.lr)
+        # foreach: the same arithmetic as the per-tensor loop torch picks on CPU, bit for bit, in
+        # a few batched kernels instead of ~10 small ones per tensor (docs/speed.md)
+        self.optimiser = torch.optim.Adam(self.parameters, lr=algo.lr, foreach=True)
         self.trained_keys = {
             *self.actor.in_keys,
             *self.cells[0].value.in_keys,
