@@ -30,7 +30,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from mtorch.algos.bc import clamp_target, clone_expert
-from mtorch.algos.rollout import EpisodeReturns
+from mtorch.algos.rollout import EpisodeReturns, whole_batches
 from mtorch.config import AlgoConfig
 from mtorch.envs import TransportEnv
 from mtorch.modules.actor import GLOBAL_STATE, make_actor, make_critic
@@ -146,8 +146,12 @@ class MADDPG:
             self.env,
             self.explore,
             frames_per_batch=algo.frames_per_batch,
-            total_frames=max(remaining, algo.frames_per_batch),
-            init_random_frames=max(algo.init_random_frames - self.frames, 0),
+            total_frames=max(
+                whole_batches(remaining, algo.frames_per_batch), algo.frames_per_batch
+            ),
+            init_random_frames=whole_batches(
+                algo.init_random_frames - self.frames, algo.frames_per_batch
+            ),
             device=self.device,
             auto_register_policy_transforms=False,
         )

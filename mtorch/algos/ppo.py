@@ -32,7 +32,7 @@ from torchrl.collectors import Collector
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
-from mtorch.algos.rollout import EpisodeReturns
+from mtorch.algos.rollout import EpisodeReturns, whole_batches
 from mtorch.config import PPOConfig
 from mtorch.envs import TransportEnv
 from mtorch.modules.policy import (
@@ -151,12 +151,13 @@ class PPO:
     def start(self) -> None:
         """Build the collectors: their first reset continues a restored env."""
         remaining = self.algo.total_frames - self.frames
+        per_batch = self.algo.frames_per_batch
         for cell in self.cells:
             cell.collector = Collector(
                 cell.env,
                 cell.actor,
-                frames_per_batch=self.algo.frames_per_batch,
-                total_frames=max(remaining, self.algo.frames_per_batch),
+                frames_per_batch=per_batch,
+                total_frames=max(whole_batches(remaining, per_batch), per_batch),
                 device=cell.env.device,
                 auto_register_policy_transforms=False,
             )

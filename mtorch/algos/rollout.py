@@ -1,4 +1,5 @@
-"""The returns of the episodes that end in a collected batch, for every on-line algorithm."""
+"""What every on-line algorithm's collection shares: the returns of the episodes that end in a
+collected batch, and the collector's frame budget."""
 
 from __future__ import annotations
 
@@ -44,3 +45,9 @@ class EpisodeReturns:
 
     def load_state_dict(self, state: dict) -> None:
         self.sums.copy_(state["sums"])
+
+
+def whole_batches(frames: int, frames_per_batch: int) -> int:
+    """``frames`` rounded up to whole collected batches, as torchrl's collector rounds them
+    itself (with a warning) when it is given a partial last batch."""
+    return -(-max(frames, 0) // frames_per_batch) * frames_per_batch

@@ -117,8 +117,11 @@ def training_curves(
         ax.grid(alpha=0.3)
     for ax in axes[len(panels) :]:
         ax.set_visible(False)
+    xlabel = "frames (environment steps" + (
+        ", warm start included)" if any(shift.values()) else ")"
+    )
     for ax in axes[max(0, len(panels) - cols) : len(panels)]:
-        ax.set_xlabel("frames (environment steps, warm start included)")
+        ax.set_xlabel(xlabel)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(
         handles,
