@@ -850,7 +850,7 @@ def results_page(
         (
             f"Every number on this page is computed from the results in [`{source}/`]({link}) "
             f"({trials} trials per cell, the same trials for every method; learned methods "
-            f"trained with {seeds} seeds{acted}). Learned "
+            f"trained with {seeds} seed{'s' if seeds != 1 else ''}{acted}). Learned "
             "methods: mean ± 95% Student t confidence interval over the training seeds. Scripted "
             "methods are deterministic given the trial seeds (One's random draws are seeded). "
             "The same tables as CSV and LaTeX (`tables.tex` compiles on its own) are in that "
