@@ -134,6 +134,8 @@ method_defs:
     priority_dynamics: true
     stuck_threshold: 1.0
 methods:
+- ours
+- local
 - nocom
 - nodynamics
 - nearest_one
