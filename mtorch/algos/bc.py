@@ -11,6 +11,7 @@ learns the closest imitation its observation allows.
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from mtorch.config import AlgoConfig
@@ -48,6 +49,7 @@ def clone_expert(
         total_frames=algo.warm_start_frames,
         device=device,
         auto_register_policy_transforms=False,
+        trust_policy=True,  # a scripted policy has no parameters to say its device
     )
     observations, actions = [], []
     for data in collector:
@@ -65,7 +67,6 @@ def clone_expert(
 
     params = [p for p in actor.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(params, lr=1e-3)
-    from tensordict import TensorDict
 
     batch = min(algo.batch_size, obs.shape[0])
     mse = torch.tensor(float("nan"))
