@@ -625,6 +625,24 @@ def test_convergence_says_which_curves_are_still_rising():
     }
 
 
+def test_convergence_reads_each_seed_at_its_own_evaluations():
+    """Seeds evaluated on different schedules (one continued from a run evaluated more often):
+    each seed's start and end are its own points, not the frames only one of them has."""
+    from mtorch.eval.training import convergence
+
+    schedules = {0: [1e6, 2e6, 3.1e6, 4e6, 5e6], 1: [1e6, 2.5e6, 3.3e6, 4.4e6, 5e6]}
+    sr = [0.5, 0.6, 0.7, 0.7, 0.7]  # flat over the last 30% for both seeds
+    rows = [
+        {"method": "ours", "seed": seed, "metric": metric, "frames": f, "value": v}
+        for seed, frames in schedules.items()
+        for metric, values in (("eval/SR", sr), ("eval/TT", [160.0] * 5))
+        for f, v in zip(frames, values, strict=True)
+    ]
+    row = convergence(pd.DataFrame(rows)).set_index("method").loc["ours"]
+    assert row["seeds"] == 2 and row["SR_from"] == row["SR_to"] == 0.7
+    assert row["from_frames"] == 3.2e6 and row["verdict"] == "flat"
+
+
 def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
     """``python -m mtorch.eval.training RUNS --out DIR``: each seed's final R1/R2 (the last 10%
     of its points), claim 4's table over seeds, convergence, and the files of the report."""

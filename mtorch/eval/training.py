@@ -181,21 +181,39 @@ def convergence(
     curves: pd.DataFrame, tail: float = 0.3, sr_gain: float = 0.02, tt_gain: float = 0.01
 ) -> pd.DataFrame:
     """Whether each method's held-out curve is flat over the last ``tail`` of its frames: the
-    held-out SR and TT, means over seeds, at the last evaluation before that tail and at the
-    end. "still improving" when SR rose by more than ``sr_gain``, or SR held within it and TT
-    fell by more than ``tt_gain`` (a fraction); "falling" in the mirror case (SR fell, or held
-    while TT rose); else "flat" (converged at this budget, by this rule)."""
+    held-out SR and TT of each seed at its last evaluation before that tail and at its end, then
+    means over seeds (seeds evaluated on different schedules, as a run continued from one
+    evaluated more often, are each read at their own points). "still improving" when SR rose by
+    more than ``sr_gain``, or SR held within it and TT fell by more than ``tt_gain`` (a
+    fraction); "falling" in the mirror case (SR fell, or held while TT rose); else "flat"
+    (converged at this budget, by this rule)."""
     held_out = curves[curves["metric"].isin(["eval/SR", "eval/TT"])]
     rows = []
     for method, group in held_out.groupby("method", sort=False):
-        mean = group.groupby(["metric", "frames"])["value"].mean()
-        sr, tt = mean["eval/SR"], mean.get("eval/TT")
-        end = sr.index.max()
-        before = sr.index[sr.index <= (1 - tail) * end]
-        if tt is None or before.empty:
+        ends = []
+        for _, run in group.groupby("seed"):
+            values = run.pivot_table(index="frames", columns="metric", values="value")
+            if "eval/TT" not in values:
+                continue
+            end = values.index.max()
+            before = values.index[values.index <= (1 - tail) * end]
+            if before.empty:
+                continue
+            start = before.max()
+            ends.append(
+                {
+                    "from_frames": start,
+                    "to_frames": end,
+                    "SR_from": values.at[start, "eval/SR"],
+                    "SR_to": values.at[end, "eval/SR"],
+                    "TT_from": values.at[start, "eval/TT"],
+                    "TT_to": values.at[end, "eval/TT"],
+                }
+            )
+        if not ends:
             continue
-        start = before.max()
-        d_sr, d_tt = sr[end] - sr[start], tt[end] / tt[start] - 1
+        mean = pd.DataFrame(ends).mean()
+        d_sr, d_tt = mean["SR_to"] - mean["SR_from"], mean["TT_to"] / mean["TT_from"] - 1
         held = abs(d_sr) <= sr_gain
         verdict = (
             "still improving"
@@ -207,13 +225,8 @@ def convergence(
         rows.append(
             {
                 "method": method,
-                "seeds": group["seed"].nunique(),
-                "from_frames": start,
-                "to_frames": end,
-                "SR_from": sr[start],
-                "SR_to": sr[end],
-                "TT_from": tt[start],
-                "TT_to": tt[end],
+                "seeds": len(ends),
+                **{k: int(mean[k]) if k.endswith("frames") else mean[k] for k in mean.index},
                 "verdict": verdict,
             }
         )
