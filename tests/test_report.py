@@ -675,6 +675,11 @@ def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
         assert (tmp_path / "out" / name).is_file()
     with pytest.raises(SystemExit, match="no training runs"):
         training.main([str(tmp_path / "out" / "figures")])
+    training.main([str(tmp_path / "runs"), "--seeds", "1"])  # seed 1 alone: ours R1 6.0
+    out = capsys.readouterr().out
+    assert "6.00 ±" in out and "5.50 ±" not in out
+    with pytest.raises(SystemExit, match=r"--seeds \[2\] not among"):
+        training.main([str(tmp_path / "runs"), "--seeds", "1", "2"])
 
 
 def test_report_of_any_results_folder_leaves_the_docs_alone(tmp_path, capsys):

@@ -249,6 +249,13 @@ def parser():
         help="also write training_curves.csv, training_returns.csv|md, convergence.csv|md|tex "
         "and figures/training_curves.png|pdf there",
     )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="K",
+        help="only the runs of these seeds (for example the finished ones, while others still run)",
+    )
     return parser
 
 
@@ -260,6 +267,14 @@ def main(argv: list[str] | None = None) -> None:
         curves = read_curves(args.runs, phases=False)
     except FileNotFoundError as error:
         raise SystemExit(f"python -m mtorch.eval.training: {error}") from None
+    if args.seeds is not None:
+        missing = sorted(set(args.seeds) - set(curves["seed"]))
+        if missing:
+            raise SystemExit(
+                f"python -m mtorch.eval.training: --seeds {missing} not among the runs under "
+                f"{args.runs} (seeds {sorted(set(curves['seed']))})"
+            )
+        curves = curves[curves["seed"].isin(args.seeds)]
     from mtorch.eval.report import returns_markdown
 
     print(seed_returns(curves).to_markdown(index=False, floatfmt=".2f"), end="\n\n")
