@@ -166,6 +166,7 @@ trials: 100
 seed: 0
 train_seeds:
 - 0
+- 1
 checkpoint_dir: outputs/runs/long30_sampled
 device: cpu
 threads: 1
