@@ -18,6 +18,7 @@ import torch
 from mtorch.config import REFERENCE_CHECKPOINTS, EvalConfig, MethodConfig, to_typed
 from mtorch.envs.transport import TransportConfig, TransportEnv
 from mtorch.eval import evaluate, evaluate_cell, run_trials, summarize
+from mtorch.eval.tables import formatted
 from mtorch.modules import make_policy
 from mtorch.modules.scripted import NearestPolicy
 
@@ -150,6 +151,18 @@ def test_evaluate_writes_the_tables(tiny_eval_cfg, tmp_path):
     tex = (tmp_path / "results.tex").read_text()
     assert "\\begin{tabular}" in tex and "nearest\\_one" in tex
     assert "nearest_one" in (tmp_path / "results.md").read_text()
+
+
+def test_printed_results_round_every_metric():
+    row = {"grid": "A", "N": 3, "M": 6, "P": 0.5, "method": "ours", "seed": 1.0, "trials": 100}
+    measured = {"SR": 0.987, "TT": 160.14, "t_a": 7.26, "wait": 15.1338, "switches": 2.6997}
+    unsolved = {"SR": 0.0, "TT": math.nan, "t_a": math.nan, "wait": math.nan, "switches": math.nan}
+    table = pd.DataFrame([{**row, **measured, "wall_s": 49.76}, {**row, **unsolved, "wall_s": 3.0}])
+    text = formatted(table)
+    printed = text.iloc[0][["SR", "TT", "t_a", "wait", "switches", "wall_s"]].tolist()
+    assert printed == ["0.99", "160.1", "7.3", "15.1", "2.70", "49.8"]
+    assert text.iloc[1][["SR", "TT", "wait", "switches"]].tolist() == ["0.00", "", "", ""]
+    assert text.iloc[0][["P", "seed"]].tolist() == ["0.5", "1"]
 
 
 def test_per_trial_rows_add_up_to_the_results(tiny_eval_cfg, tmp_path):

@@ -10,6 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mtorch.config import CONF_DIR, GRID_AXES, EvalConfig, register_configs, to_typed
 from mtorch.eval.evaluate import evaluate
+from mtorch.eval.tables import results_markdown
 from mtorch.io import atomic_write_text, removed_if_left_empty
 
 register_configs()
@@ -40,7 +41,7 @@ def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
     results = evaluate(typed, output_dir)
     elapsed = time.perf_counter() - start
-    print(results.to_markdown(index=False, floatfmt=".3g"))
+    print(results_markdown(results), end="")
     print(
         f"mtorch-eval: {len(results)} rows in {elapsed:.1f} s (jobs={typed.jobs}); "
         f"wrote results.csv, results.md, results.tex{', trials.csv' * typed.per_trial} "

@@ -22,7 +22,7 @@ import pandas as pd
 
 from mtorch.eval import figures, stats
 from mtorch.eval.stats import ci_halfwidth, t_quantile  # noqa: F401 (re-exported)
-from mtorch.eval.tables import write_results
+from mtorch.eval.tables import DECIMALS, write_results
 from mtorch.eval.training import PHASE_COLUMNS, convergence, final_returns
 from mtorch.io import atomic_write, atomic_write_text
 
@@ -37,7 +37,6 @@ ROWS = {"A": ["N"], "B": []}
 (scalability, columns M), none for grid B (versatility, columns P)."""
 T_A_CELL = (6, 10, 0.5)
 """(N, M, P) at which the study reports t_a."""
-DECIMALS = {"SR": 2, "TT": 1, "t_a": 1, "wait": 1, "switches": 2}
 LABELS = {"SR": "SR", "TT": "TT (s)", "t_a": "t_a (s)"}
 
 

@@ -29,13 +29,13 @@ def write_trials(trials: pd.DataFrame, output_dir: Path) -> Path:
     )
 
 
-DECIMALS = {"SR": 2, "TT": 1, "t_a": 1}
-"""Printed decimals: SR a fraction in 2, times in s in 1."""
+DECIMALS = {"SR": 2, "TT": 1, "t_a": 1, "wait": 1, "switches": 2, "wall_s": 1}
+"""Printed decimals: SR (a fraction) and switches (a mean count) in 2, times in s in 1."""
 
 
 def formatted(results: pd.DataFrame) -> pd.DataFrame:
-    """``results`` as text for printing: SR with 2 decimals, TT and t_a (s) with 1, P as given,
-    the seed blank for scripted methods (which have none) and a blank TT or t_a where no trial
+    """``results`` as text for printing: each metric with its :data:`DECIMALS`, P as given, the
+    seed blank for scripted methods (which have none) and a blank metric where no trial
     succeeded."""
     table = results.copy()
     for column, digits in DECIMALS.items():
