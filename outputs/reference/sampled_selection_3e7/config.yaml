@@ -167,6 +167,7 @@ seed: 0
 train_seeds:
 - 0
 - 1
+- 2
 checkpoint_dir: outputs/runs/long30_sampled
 device: cpu
 threads: 1
