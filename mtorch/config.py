@@ -562,6 +562,9 @@ class TrainConfig:
     eval_concentration_scale: float | None = None
     """With ``eval_action=sample``: the Betas' concentration factor in those evaluations, as
     mtorch-eval's ``concentration_scale`` (None: the actor's own)."""
+    keep_evaluated: bool = False
+    """Also keep the actor of every periodic evaluation, ``checkpoints/actor-<frames>.pt`` (for
+    studying a run's actors after it; ``best.pt`` is still chosen on the held-out trials)."""
     checkpoint_every: int = 1_000_000
     """Frames between periodic checkpoints."""
     resume: bool = False

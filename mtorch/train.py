@@ -148,6 +148,10 @@ def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
         for name, value in evaluation.items():
             logger.log_scalar(name, value, step=frames)
         _keep_best(evaluation, counters, frames, ckpt_dir / "best.pt", learner, cfg, env_cfg)
+        if cfg.keep_evaluated:
+            save_actor(
+                ckpt_dir / f"actor-{frames}.pt", learner.actor, learner.architecture, cfg, env_cfg
+            )
         return evaluation
 
     # -- loop ------------------------------------------------------------------------------

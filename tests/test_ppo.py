@@ -343,6 +343,21 @@ def test_sampled_evaluations_choose_best_pt_and_leave_the_training_alone(tmp_pat
     assert float(factor) == 1
 
 
+def test_keep_evaluated_saves_the_actor_of_every_evaluation(tmp_path):
+    metrics = train(compose_ppo(["keep_evaluated=true"]), tmp_path)
+    ckpt = tmp_path / "checkpoints"
+    kept = sorted(ckpt.glob("actor-*.pt"), key=lambda p: int(p.stem.split("-")[1]))
+    assert [int(p.stem.split("-")[1]) for p in kept] == [32, 64, 96]
+    for name in ("actor.pt", "best.pt"):
+        actor = weights(ckpt / name)
+        frames = 96 if name == "actor.pt" else int(metrics["best/frames"])
+        same = weights(ckpt / f"actor-{frames}.pt")
+        assert all(torch.equal(actor[k], same[k]) for k in actor), name
+    assert not all(weights(kept[0])[k].equal(weights(kept[-1])[k]) for k in weights(kept[0]))
+    train(compose_ppo([]), tmp_path / "default")
+    assert not list((tmp_path / "default" / "checkpoints").glob("actor-*.pt"))
+
+
 def test_sampled_evaluations_need_a_stochastic_actor():
     overrides = ["algo=maddpg", "eval_action=sample"]
     with (
