@@ -563,8 +563,9 @@ class TrainConfig:
     """With ``eval_action=sample``: the Betas' concentration factor in those evaluations, as
     mtorch-eval's ``concentration_scale`` (None: the actor's own)."""
     keep_evaluated: bool = False
-    """Also keep the actor of every periodic evaluation, ``checkpoints/actor-<frames>.pt`` (for
-    studying a run's actors after it; ``best.pt`` is still chosen on the held-out trials)."""
+    """Also keep the actor of every evaluation of the algorithm's iterations (not of an ES phase
+    after them), ``checkpoints/actor-<frames>.pt``, for studying a run's actors after it;
+    ``best.pt`` is still chosen on the held-out trials."""
     checkpoint_every: int = 1_000_000
     """Frames between periodic checkpoints."""
     resume: bool = False
