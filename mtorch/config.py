@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,7 +154,11 @@ class EvalConfig:
     """Training seeds whose checkpoints are evaluated for learned methods."""
     checkpoint_dir: str = REFERENCE_CHECKPOINTS
     """Learned methods load ``<checkpoint_dir>/<method>/seed<k>.pt`` (or a run dir's
-    ``<method>/seed<k>/checkpoints/best.pt``); by default the published actors."""
+    ``<method>/seed<k>/checkpoints/<run_checkpoint>.pt``); by default the published actors."""
+    run_checkpoint: str = "best"
+    """Which of a run dir's checkpoints a learned method loads: ``best`` (chosen by
+    mtorch-train on held-out trials of its training cells), ``actor`` (the final one),
+    ``selected`` (chosen by ``python -m mtorch.eval.select``) or a kept ``actor-<frames>``."""
     device: str = "cpu"
     """Where the evaluation runs."""
     threads: int = 1
@@ -192,6 +197,11 @@ class EvalConfig:
         if self.jobs < 1 or self.threads < 1:
             raise ValueError(f"jobs={self.jobs!r} and threads={self.threads!r} must be >= 1")
         check_action(self.action, self.concentration_scale, "")
+        if not re.fullmatch(r"[\w.-]+", self.run_checkpoint) or self.run_checkpoint.endswith(".pt"):
+            raise ValueError(
+                f"run_checkpoint={self.run_checkpoint!r} must name a file of a run's checkpoints/ "
+                "without '.pt': best, actor, selected or actor-<frames>"
+            )
         unknown = [m for m in self.methods if m not in self.method_defs]
         if unknown:
             raise ValueError(f"methods={unknown} unknown; known: {sorted(self.method_defs)}")

@@ -68,6 +68,11 @@ class ReproduceConfig:
     """Further overrides of the evaluation (e.g. trials=20)."""
     jobs: int = 2
     """Training runs at a time; each uses one thread, so at most the number of cores."""
+    select: bool = False
+    """Choose each run's actor on held-out trials of every cell of the grids instead of the
+    training cells (``python -m mtorch.eval.select``, with ``eval_overrides`` but their ``seed``
+    and ``per_trial``): the runs keep every evaluated actor (``keep_evaluated=true``), and the
+    chosen ``selected.pt`` is evaluated and published in place of ``best.pt``."""
     publish: str | None = None
     """A folder to copy the results into once the report is written (``outputs/reference`` for
     the published ones): the report, each run's selected actor as ``checkpoints/<method>/
@@ -123,6 +128,20 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     failed = [log for ok, log in outcomes.values() if not ok]
     incomplete = {method for (method, _), (ok, _) in outcomes.items() if not ok}
     timing["train_s"] = trained_before + time.perf_counter() - start
+    if cfg.select:
+        start = time.perf_counter()
+        done = [run for run in runs if outcomes[run][0]]
+        _say(f"      choosing the actors of {len(done)} runs on the grids' held-out trials")
+        for method, seed in done:
+            run_dir = output_dir / "train" / method / f"seed{seed}"
+            ok, log = _run(
+                ["mtorch.eval.select", str(run_dir), *_select_overrides(cfg.eval_overrides)],
+                run_dir / "select.log",
+            )
+            if not ok:
+                failed.append(log)
+                incomplete.add(method)
+        timing["select_s"] = time.perf_counter() - start
     _say(f"[2/3] evaluating on the grids, into {output_dir / 'eval'}")
 
     start = time.perf_counter()
@@ -139,6 +158,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
             f"train_seeds=[{','.join(map(str, cfg.seeds))}]",
             f"checkpoint_dir={output_dir / 'train'}",
             f"hydra.run.dir={output_dir / 'eval'}",
+            *(["run_checkpoint=selected"] if cfg.select else []),
             *cfg.eval_overrides,
         ],
         output_dir / "eval" / "stdout.log",
@@ -157,7 +177,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     summary = {"timing": timing, "failed": [str(p) for p in failed]}
     atomic_write_text(output_dir / "timing.json", json.dumps(summary, indent=2) + "\n")
     if cfg.publish and eval_ok and not failed:
-        publish(output_dir, Path(cfg.publish), runs)
+        publish(output_dir, Path(cfg.publish), runs, "selected" if cfg.select else "best")
     return summary
 
 
@@ -169,8 +189,20 @@ def _minutes(seconds: float) -> str:
     return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
 
 
-def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
-    """Copy a finished reproduction in ``output_dir`` into ``dest`` (see ``publish``)."""
+def _select_overrides(eval_overrides: list[str]) -> list[str]:
+    """The evaluation's overrides that the selection shares: not its trials' seed (the test
+    trials) nor ``per_trial``."""
+    return [
+        o for o in eval_overrides if o.split("=", 1)[0].lstrip("+~") not in ("seed", "per_trial")
+    ]
+
+
+def publish(
+    output_dir: Path, dest: Path, runs: list[tuple[str, int]], run_checkpoint: str = "best"
+) -> None:
+    """Copy a finished reproduction in ``output_dir`` into ``dest`` (see ``publish``): each
+    run's ``checkpoints/<run_checkpoint>.pt`` as its published actor, and with ``selected`` the
+    selection's table as ``selection/<method>/seed<k>.csv``."""
     copies = {
         output_dir / "timing.json": dest / "timing.json",
         output_dir / "eval" / "trials.csv": dest / "trials.csv",
@@ -182,7 +214,11 @@ def publish(output_dir: Path, dest: Path, runs: list[tuple[str, int]]) -> None:
     copies[output_dir / "config.yaml"] = dest / "configs" / "reproduce.yaml"
     for method, seed in runs:
         run = output_dir / "train" / method / f"seed{seed}"
-        copies[run / "checkpoints" / "best.pt"] = dest / "checkpoints" / method / f"seed{seed}.pt"
+        actor = run / "checkpoints" / f"{run_checkpoint}.pt"
+        copies[actor] = dest / "checkpoints" / method / f"seed{seed}.pt"
+        copies[run / "selection" / "selection.csv"] = (
+            dest / "selection" / method / f"seed{seed}.csv"
+        )
         copies[run / "config.yaml"] = dest / "configs" / "train" / method / f"seed{seed}.yaml"
     for source, target in copies.items():
         if source.is_file():
@@ -227,6 +263,7 @@ def _train(cfg: ReproduceConfig, root: Path, method: str, seed: int) -> tuple[bo
             "threads=1",
             "progress=false",
             "resume=true",
+            *(["keep_evaluated=true"] if cfg.select else []),
             f"hydra.run.dir={run_dir}",
             *cfg.train_overrides,
         ],

@@ -7,7 +7,9 @@ import json
 import subprocess
 import sys
 
+import pandas as pd
 import pytest
+import torch
 
 from mtorch.reproduce import ReproduceConfig, reproduce
 
@@ -94,6 +96,33 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
         )
     tex = (report / "tables.tex").read_text()
     assert tex.count("\\begin{tabular}") == tex.count("\\end{tabular}") >= 2
+
+
+def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
+    from test_ppo import TINY_PPO, weights
+
+    cfg = ReproduceConfig(
+        methods=["ours"],
+        seeds=[0],
+        select=True,
+        train_overrides=[o for o in TINY_PPO if not o.startswith(("algo=", "progress", "threads"))],
+        eval_methods=["ours", "nearest_one"],
+        eval_overrides=[*TINY_EVAL, "seed=7", "action=sample"],
+        publish=str(tmp_path / "published"),
+    )
+    summary = reproduce(cfg, tmp_path)
+    assert summary["failed"] == [] and summary["timing"]["select_s"] > 0
+    run = tmp_path / "train" / "ours" / "seed0"
+    assert len(list((run / "checkpoints").glob("actor-*.pt"))) == 3  # kept_evaluated
+    chosen = pd.read_csv(run / "selection" / "selection.csv")["frames"][0]
+    assert set(pd.read_csv(run / "selection" / "results.csv")["action"]) == {"sample", "scripted"}
+    assert "seed: 1000003" in (run / "selection" / "config.yaml").read_text()  # not the test's 7
+    evaluated = (tmp_path / "eval" / "config.yaml").read_text()
+    assert "run_checkpoint: selected" in evaluated and "seed: 7" in evaluated
+    published = weights(tmp_path / "published" / "checkpoints" / "ours" / "seed0.pt")
+    kept = weights(run / "checkpoints" / f"actor-{chosen}.pt")
+    assert all(torch.equal(published[k], kept[k]) for k in kept)
+    assert (tmp_path / "published" / "selection" / "ours" / "seed0.csv").is_file()
 
 
 def test_cli_rejects_a_bad_method():

@@ -487,14 +487,17 @@ def find_checkpoints(cfg: EvalConfig) -> dict[str, list[int | None]]:
         if method.policy != "learned":
             seeds[name] = [None]
             continue
-        paths = {s: checkpoint_path(cfg.checkpoint_dir, name, s) for s in cfg.train_seeds}
+        paths = {
+            s: checkpoint_path(cfg.checkpoint_dir, name, s, cfg.run_checkpoint)
+            for s in cfg.train_seeds
+        }
         found = [s for s, path in paths.items() if path.is_file()]
         missing = [str(path) for path in paths.values() if not path.is_file()]
         if not found:
             raise FileNotFoundError(
                 f"{name}: no actor checkpoint for train_seeds={list(cfg.train_seeds)} in "
                 f"{cfg.checkpoint_dir}; looked for {', '.join(missing)} (and for run dirs' "
-                f"{name}/seed<k>/checkpoints/best.pt). Train them with mtorch-train, or point "
+                f"{name}/seed<k>/checkpoints/{cfg.run_checkpoint}.pt). Train them with mtorch-train, or point "
                 "checkpoint_dir=... at a folder of runs (outputs/train/<algo>)"
             )
         for s in found:
@@ -620,6 +623,7 @@ def _run_batch(cfg: EvalConfig, batch: Batch) -> tuple[dict[tuple, dict[str, np.
                 device=cfg.device,
                 allow_method_mismatch=cfg.allow_method_mismatch,
                 concentration_scale=cfg.concentration_scale,
+                run_checkpoint=cfg.run_checkpoint,
             )
             if getattr(policy, "generator", None) is None:
                 reusable[(name, seed)] = policy

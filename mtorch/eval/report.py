@@ -947,8 +947,9 @@ def example_episode(
 ) -> dict | None:
     """One episode at (N, M) = (6, 10), trial seed 0, of the first of ``methods`` whose actor of
     ``train_seed`` is in ``checkpoint_dir`` (None when none is), for the trajectory and priority
-    figures. It acts as the evaluation whose resolved config is ``evaluated`` did: the mean
-    action, or sampled actions at its concentration scale, drawn from a seeded generator."""
+    figures. It acts as the evaluation whose resolved config is ``evaluated`` did: the same run
+    checkpoint, the mean action or sampled actions at its concentration scale, drawn from a
+    seeded generator."""
     import torch
     from omegaconf import OmegaConf
     from torchrl.envs.utils import set_exploration_type
@@ -958,11 +959,16 @@ def example_episode(
     from mtorch.eval.evaluate import EXPLORATION
     from mtorch.modules import checkpoint_path, make_policy
 
-    found = [m for m in methods if checkpoint_path(checkpoint_dir, m, train_seed).is_file()]
+    acting = OmegaConf.load(evaluated) if evaluated and evaluated.is_file() else {}
+    run_checkpoint = acting.get("run_checkpoint", "best")
+    found = [
+        m
+        for m in methods
+        if checkpoint_path(checkpoint_dir, m, train_seed, run_checkpoint).is_file()
+    ]
     if not found:
         return None
-    method, path = found[0], checkpoint_path(checkpoint_dir, found[0], train_seed)
-    acting = OmegaConf.load(evaluated) if evaluated and evaluated.is_file() else {}
+    method, path = found[0], checkpoint_path(checkpoint_dir, found[0], train_seed, run_checkpoint)
     action, scale = acting.get("action", "mean"), acting.get("concentration_scale")
     config = MethodConfig(**torch.load(path, weights_only=True)["config"]["method"])
     env_cfg = config.env_config(TransportConfig(n_robots=6, n_objects=10, horizon=600))
@@ -973,6 +979,7 @@ def example_episode(
         checkpoint_dir=str(checkpoint_dir),
         train_seed=train_seed,
         concentration_scale=scale,
+        run_checkpoint=run_checkpoint,
     )
     acted = ACTION_WORDS[action] + (f" x{scale:g}" if action == "sample" and scale else "")
     with set_exploration_type(EXPLORATION[action]), torch.random.fork_rng(devices=[]):

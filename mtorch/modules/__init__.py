@@ -26,10 +26,12 @@ def make_policy(
     device: str = "cpu",
     allow_method_mismatch: bool = False,
     concentration_scale: float | None = None,
+    run_checkpoint: str = "best",
 ) -> TensorDictModuleBase:
     """The policy that acts for ``method`` in an env configured by ``env_cfg``.
 
-    A learned method loads its actor from ``checkpoint_path(checkpoint_dir, name, train_seed)``
+    A learned method loads its actor from :func:`checkpoint_path` of ``checkpoint_dir``, ``name``,
+    ``train_seed`` and ``run_checkpoint``
     after :func:`read_checkpoint` and :func:`check_method` accepted the file (a ValueError when
     it was trained as another method, unless ``allow_method_mismatch``); a stochastic actor's
     Beta concentrations are multiplied by ``concentration_scale`` instead of its saved factor.
@@ -42,17 +44,21 @@ def make_policy(
         return SCRIPTED[method.policy](generator=generator)
     from mtorch.modules.actor import load_actor
 
-    path = checkpoint_path(checkpoint_dir, name, train_seed)
+    path = checkpoint_path(checkpoint_dir, name, train_seed, run_checkpoint)
     check_method(read_checkpoint(path), name, method, path, allow_method_mismatch)
     return load_actor(path, env_cfg, device=device, concentration_scale=concentration_scale)
 
 
-def checkpoint_path(checkpoint_dir: str | Path, name: str, train_seed: int | None) -> Path:
+def checkpoint_path(
+    checkpoint_dir: str | Path, name: str, train_seed: int | None, run_checkpoint: str = "best"
+) -> Path:
     """The actor of ``name`` trained with ``train_seed``: a published ``<dir>/<name>/seed<k>.pt``,
-    or the selected actor of a training run dir, ``<dir>/<name>/seed<k>/checkpoints/best.pt``
-    (``mtorch-train`` writes runs under ``outputs/train/<algo>``)."""
+    or one of a training run dir, ``<dir>/<name>/seed<k>/checkpoints/<run_checkpoint>.pt``
+    (``best``: the actor mtorch-train selected; ``actor``: its final one; ``selected``: the one
+    ``python -m mtorch.eval.select`` chose). ``mtorch-train`` writes runs under
+    ``outputs/train/<algo>``."""
     published = Path(checkpoint_dir) / name / f"seed{train_seed}.pt"
-    run = Path(checkpoint_dir) / name / f"seed{train_seed}" / "checkpoints" / "best.pt"
+    run = Path(checkpoint_dir) / name / f"seed{train_seed}" / "checkpoints" / f"{run_checkpoint}.pt"
     return run if not published.is_file() and run.is_file() else published
 
 

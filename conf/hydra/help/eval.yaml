@@ -17,8 +17,9 @@ template: |-
     mtorch-eval methods=[ours,nearest_one,eager_handset]      # the published actors vs baselines
     mtorch-eval methods=[nearest,nearest_one] trials=20 jobs=2
     mtorch-eval grid@grids.A=train_cell '~grids.B'            # only the training cell
-    mtorch-eval methods=[ours,local] checkpoint_dir=outputs/train/es train_seeds=[0]
     mtorch-eval methods=[ours] action=sample concentration_scale=30  # sampled, sharper, seeded
+    mtorch-eval methods=[ours_mix] checkpoint_dir=outputs/train/mappo run_checkpoint=selected
+                                                  # the actors python -m mtorch.eval.select chose
 
   == Config groups (group=option) ==
     grid@grids.A, grid@grids.B   a, b, c, train_cell ('~grids.B' drops a grid;
@@ -30,7 +31,8 @@ template: |-
                                    listening off, an analysis: allow_method_mismatch=true)
 
   == Frequent keys ==
-    trials, seed, jobs, threads, train_seeds, checkpoint_dir, per_trial, device,
+    trials, seed, jobs, threads, train_seeds, checkpoint_dir, run_checkpoint (best, actor,
+    selected, actor-<frames>), per_trial, device,
     action (mean, sample), concentration_scale, allow_method_mismatch, grids.A.n_objects,
     grids.B.heavy_prob, env.<field>
 

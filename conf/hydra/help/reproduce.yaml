@@ -10,9 +10,12 @@ template: |-
   evaluates all methods over both grids and writes the tables and figures into
   outputs/reproduce/<preset>/report/. Re-running skips the runs that finished. The preset sets
   the recipe and budget: quick (MAPPO on a tiny budget, minutes, the default), reference (the
-  published MAPPO actors), reference_es (the published ours_es: imitation + ES), paper (MAPPO
-  at the study's 3e7 frames x 3 seeds). publish=<dir> copies the report, the selected actors
-  and the resolved configs into <dir>.
+  published MAPPO actors), reference_es (the published ours_es: imitation + ES), reference_mix
+  (ours_mix: MAPPO on two team sizes, 3e7 frames, the actor chosen on the grids' held-out
+  trials), paper (MAPPO at the study's 3e7 frames x 3 seeds). select=true chooses each run's
+  actor on held-out trials of every grid cell (python -m mtorch.eval.select) instead of its
+  training cells. publish=<dir> copies the report, the selected actors and the resolved
+  configs into <dir>.
 
   == Examples ==
     mtorch-reproduce                                   # preset=quick
@@ -21,9 +24,11 @@ template: |-
     mtorch-reproduce 'train_overrides=["algo.total_frames=32768"]' 'eval_overrides=["trials=10"]'
 
   == Config groups (group=option) ==
-    preset          paper, quick, reference, reference_es, reference_sampled
+    preset          paper, quick, reference, reference_es, reference_mix,
+                    reference_sampled
 
   == Keys ==
-    methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, publish
+    methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, select,
+    publish
 
   ${hydra.help.footer}

@@ -1,0 +1,178 @@
+"""Choose a training run's actor on held-out trials of the study's grids.
+
+    python -m mtorch.eval.select outputs/train/mappo/ours_mix/seed0 [RUN ...] [OVERRIDE ...]
+
+mtorch-train chooses ``best.pt`` on held-out trials of its training cells alone. A run trained
+with ``keep_evaluated=true`` keeps the actor of every evaluation (``checkpoints/actor-<frames>.pt``);
+this scores each of them, beside Nearest-one, on held-out trials of every cell of the grids
+(trial seed 1000003 unless ``seed=`` says otherwise; never 0, the test trials) and chooses by
+the study's claim 3: most cells in which the actor solves every trial and is no slower than
+Nearest-one (grids A and B: 13 cells, B's P = 0.5 being A's (6, 10) counted in each), then fewest
+trials lost, then the lowest mean TT difference. Per run it writes ``checkpoints/selected.pt`` (a
+copy of the chosen actor) and ``selection/``: the evaluation's tables and resolved config, and
+``selection.csv|md``, one row per kept actor, best first. Then
+
+    mtorch-eval methods=[<method>] checkpoint_dir=outputs/train/mappo run_checkpoint=selected
+
+scores the chosen actors on the test trials. Every OVERRIDE (``key=value``) is one of
+mtorch-eval's: trials, seed, action, concentration_scale, env.*, grids.*, jobs, threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from hydra import compose, initialize_config_dir
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
+
+from mtorch.config import CONF_DIR, EvalConfig, register_configs, to_typed
+from mtorch.eval.__main__ import reject_grid_overrides
+from mtorch.eval.evaluate import evaluate
+from mtorch.eval.stats import REFERENCE
+from mtorch.io import atomic_write, atomic_write_text
+
+HELD_OUT_SEED = 1_000_003
+"""The trial seed of mtorch-train's held-out evaluations, and of the selection by default."""
+SET_HERE = ("methods", "checkpoint_dir", "train_seeds", "run_checkpoint")
+"""mtorch-eval keys the selection sets itself, from the run."""
+KEY = ["grid", "N", "M", "P"]
+
+
+def claim_cells(results: pd.DataFrame, method: str, reference: str = REFERENCE) -> pd.DataFrame:
+    """Per training seed of ``method`` in mtorch-eval's ``results``: the rows of grids A and B
+    (``of``), those in which it solves every trial with TT at most ``reference``'s (``cells``),
+    the trials it loses there and its mean TT difference to ``reference`` in %; sorted best
+    first (most cells, then fewest lost, then lowest mean difference)."""
+    rows = results[results["grid"].isin(["A", "B"])]
+    theirs = rows[rows["method"] == reference].set_index(KEY)["TT"]
+    if theirs.empty:
+        raise ValueError(f"no {reference} rows in grids A and B to compare {method} with")
+    table = []
+    for seed, mine in rows[rows["method"] == method].groupby("seed"):
+        mine = mine.set_index(KEY)
+        dtt = 100 * (mine["TT"] / theirs.reindex(mine.index) - 1)
+        solved = np.isclose(mine["SR"], 1.0) & (dtt <= 0)  # no TT (nothing solved): not a cell
+        lost = ((1 - mine["SR"]) * mine["trials"]).round().sum()
+        table.append(
+            {
+                "seed": int(seed),
+                "cells": int(solved.sum()),
+                "of": len(mine),
+                "lost": int(lost),
+                "mean dTT (%)": float(dtt.mean()),
+            }
+        )
+    table = pd.DataFrame(table, columns=["seed", "cells", "of", "lost", "mean dTT (%)"])
+    order = table.assign(minus=-table["cells"]).sort_values(["minus", "lost", "mean dTT (%)"])
+    return table.loc[order.index].reset_index(drop=True)
+
+
+def kept_actors(run: Path) -> dict[int, Path]:
+    """A run's ``checkpoints/actor-<frames>.pt`` by frames (ascending)."""
+    found = {}
+    for path in (run / "checkpoints").glob("actor-*.pt"):
+        match = re.fullmatch(r"actor-(\d+)\.pt", path.name)
+        if match:
+            found[int(match.group(1))] = path
+    if not found:
+        raise FileNotFoundError(
+            f"{run}: no checkpoints/actor-<frames>.pt to choose from; train the run with "
+            "keep_evaluated=true (mtorch-train), which keeps the actor of every evaluation"
+        )
+    return dict(sorted(found.items()))
+
+
+def run_method(run: Path) -> str:
+    """The method a run trained (its ``config.yaml``'s ``method.name``)."""
+    config = run / "config.yaml"
+    if not config.is_file():
+        raise FileNotFoundError(f"{run}: no config.yaml; give mtorch-train run dirs")
+    return str(OmegaConf.load(config).method.name)
+
+
+def eval_config(overrides: list[str], method: str, checkpoint_dir: Path, frames: list[int]):
+    """mtorch-eval's config for ``overrides`` (held-out trial seed by default), ``method`` and
+    ``reference``, the kept actors of ``checkpoint_dir`` as "training seeds" ``frames``."""
+    for override in OverridesParser.create().parse_overrides(overrides):
+        key = override.get_key_element().lstrip("+~")
+        if key in SET_HERE:
+            raise ValueError(f"{override.input_line}: the selection sets {key} from the run")
+    reject_grid_overrides(overrides)
+    mine = [
+        f"methods=[{method},{REFERENCE}]",
+        f"checkpoint_dir={checkpoint_dir}",
+        f"train_seeds=[{','.join(map(str, frames))}]",
+    ]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = to_typed(compose("eval", [f"seed={HELD_OUT_SEED}", *overrides, *mine]), EvalConfig)
+    if cfg.seed == EvalConfig.seed:
+        raise ValueError(
+            f"seed={cfg.seed} draws the test trials; choose on held-out ones (default "
+            f"seed={HELD_OUT_SEED})"
+        )
+    return cfg
+
+
+def select(run: Path, overrides: list[str]) -> pd.DataFrame:
+    """Score ``run``'s kept actors on the grids' held-out trials, write ``selection/`` and
+    ``checkpoints/selected.pt``; the scores (:func:`claim_cells`, ``frames`` for ``seed``)."""
+    method, actors = run_method(run), kept_actors(run)
+    with tempfile.TemporaryDirectory() as tmp:  # the kept actors in mtorch-eval's layout
+        (Path(tmp) / method).mkdir()
+        for frames, path in actors.items():
+            (Path(tmp) / method / f"seed{frames}.pt").symlink_to(path.resolve())
+        cfg = eval_config(overrides, method, Path(tmp), list(actors))
+        config = OmegaConf.to_yaml(OmegaConf.structured(cfg))
+        results = evaluate(cfg, run / "selection")
+    atomic_write_text(run / "selection" / "config.yaml", config)
+    table = claim_cells(results, method).rename(columns={"seed": "frames"})
+    chosen = actors[int(table["frames"].iloc[0])]
+    atomic_write(run / "checkpoints" / "selected.pt", lambda tmp: shutil.copyfile(chosen, tmp))
+    atomic_write(run / "selection" / "selection.csv", lambda tmp: table.to_csv(tmp, index=False))
+    caption = (
+        f"{run}: {method}'s kept actors on held-out trials (seed {cfg.seed}, {cfg.trials} per "
+        f"cell, {cfg.action_label}) against {REFERENCE}; selected.pt = {chosen.name}\n\n"
+    )
+    shown = table.assign(**{"mean dTT (%)": table["mean dTT (%)"].map("{:+.1f}".format)})
+    text = caption + shown.to_markdown(index=False, disable_numparse=True) + "\n"
+    atomic_write_text(run / "selection" / "selection.md", text)
+    print(text, end="", flush=True)
+    return table
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m mtorch.eval.select",
+        description=__doc__.replace("``", "'"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("args", nargs="+", metavar="RUN|OVERRIDE", help="run dirs, then overrides")
+    args = sys.argv[1:] if argv is None else argv
+    parsed = parser.parse_args(args).args
+    overrides = [a for a in parsed if "=" in a or a[0] in "+~"]
+    runs = [Path(a) for a in parsed if a not in overrides]
+    if not runs:
+        parser.error("give at least one mtorch-train run dir")
+    register_configs()
+    try:
+        for run in runs:
+            if not run.is_dir():
+                raise FileNotFoundError(f"{run}: no such run dir")
+            kept_actors(run), run_method(run)  # every run checked before any work
+        eval_config(overrides, run_method(runs[0]), Path("."), [0])
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
+    for run in runs:
+        select(run, overrides)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""Choosing a run's actor on the grids' held-out trials (python -m mtorch.eval.select)."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+import torch
+from test_ppo import compose_ppo, weights
+
+from mtorch.eval.evaluate import evaluate
+from mtorch.eval.select import claim_cells, main
+from mtorch.train import train
+
+TINY_GRIDS = [
+    "trials=3",
+    "grid@grids.A=train_cell",
+    "grid@grids.B=train_cell",
+    "grids.A.n_robots=[2]",
+    "grids.A.n_objects=[2,3]",
+    "grids.B.n_robots=[2]",
+    "grids.B.n_objects=[2]",
+    "grids.B.heavy_prob=[0.0]",
+    "env.horizon=40",
+    "jobs=1",
+]
+"""Two cells in grid A, one in grid B, 3 trials, a 40 s horizon."""
+
+
+def rows(method: str, seed, cells: list[tuple[str, int, float, float]]) -> list[dict]:
+    return [
+        {"grid": g, "N": 3, "M": m, "P": 0.5, "method": method, "seed": seed, "trials": 100,
+         "SR": sr, "TT": tt}
+        for g, m, sr, tt in cells
+    ]  # fmt: skip
+
+
+def test_claim_cells_counts_full_success_no_slower_than_the_reference():
+    ref = rows("nearest_one", None, [("A", 4, 1.0, 100.0), ("A", 6, 1.0, 100.0), ("B", 6, 1, 100)])
+    early = rows("ours", 10, [("A", 4, 1.0, 99.0), ("A", 6, 1.0, 101.0), ("B", 6, 1.0, 101.0)])
+    late = rows("ours", 20, [("A", 4, 1.0, 90.0), ("A", 6, 0.99, 95.0), ("B", 6, 1.0, 100.0)])
+    table = claim_cells(pd.DataFrame(ref + early + late), "ours")
+    assert table["seed"].tolist() == [20, 10]  # 2 cells beat 1, the lost trial notwithstanding
+    assert table["cells"].tolist() == [2, 1] and table["lost"].tolist() == [1, 0]
+    assert table["of"].tolist() == [3, 3]
+    assert table["mean dTT (%)"].iloc[1] == pytest.approx((-1 + 1 + 1) / 3)
+    tie = rows("ours", 30, [("A", 4, 1.0, 80.0), ("A", 6, 0.99, 96.0), ("B", 6, 1.0, 100.0)])
+    table = claim_cells(pd.DataFrame(ref + early + late + tie), "ours")
+    assert table["seed"].tolist()[:2] == [30, 20]  # same cells and losses: the faster first
+
+
+def test_select_scores_every_kept_actor_and_copies_the_best(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(compose_ppo(["keep_evaluated=true"]), run)
+    main([str(run), *TINY_GRIDS, "action=sample"])
+    table = pd.read_csv(run / "selection" / "selection.csv")
+    assert sorted(table["frames"]) == [32, 64, 96]
+    assert set(table["of"]) == {3}
+    chosen = weights(run / "checkpoints" / f"actor-{table['frames'][0]}.pt")
+    selected = weights(run / "checkpoints" / "selected.pt")
+    assert all(torch.equal(chosen[k], selected[k]) for k in chosen)
+    results = pd.read_csv(run / "selection" / "results.csv")
+    assert set(results["seed"].dropna()) == {32, 64, 96} and set(results["action"]) >= {"sample"}
+    assert "selected.pt = actor-" in capsys.readouterr().out
+
+    # the chosen actor on other trials, through mtorch-eval's run_checkpoint
+    from conftest import _compose_eval
+
+    from mtorch.config import EvalConfig, to_typed
+
+    overrides = [*TINY_GRIDS, "methods=[ours]", f"checkpoint_dir={tmp_path}", "train_seeds=[0]"]
+    (tmp_path / "ours").mkdir()
+    (tmp_path / "ours" / "seed0").symlink_to(run)
+    cfg = to_typed(_compose_eval([*overrides, "run_checkpoint=selected"]), EvalConfig)
+    assert len(evaluate(cfg)) == 3
+    with pytest.raises(ValueError, match="run_checkpoint='selected.pt'"):
+        to_typed(_compose_eval([*overrides, "run_checkpoint=selected.pt"]), EvalConfig)
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (["seed=0"], "seed=0 draws the test trials"),
+        (["train_seeds=[1]"], "the selection sets train_seeds from the run"),
+        (["env.n_robots=4"], "mtorch-eval takes N, M and P from the grids"),
+    ],
+)
+def test_select_refuses_bad_input_before_any_work(tmp_path, capsys, extra, match):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    torch.save({}, run / "checkpoints" / "actor-8.pt")
+    (run / "config.yaml").write_text("method:\n  name: ours\n")
+    with pytest.raises(SystemExit):
+        main([str(run), *extra])
+    assert match in capsys.readouterr().err
+    assert not (run / "selection").exists()
+
+
+def test_select_needs_kept_actors(tmp_path, capsys):
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "config.yaml").write_text("method:\n  name: ours\n")
+    with pytest.raises(SystemExit):
+        main([str(tmp_path)])
+    assert "keep_evaluated=true" in capsys.readouterr().err
