@@ -46,6 +46,9 @@ def test_claim_cells_counts_full_success_no_slower_than_the_reference():
     tie = rows("ours", 30, [("A", 4, 1.0, 80.0), ("A", 6, 0.99, 96.0), ("B", 6, 1.0, 100.0)])
     table = claim_cells(pd.DataFrame(ref + early + late + tie), "ours")
     assert table["seed"].tolist()[:2] == [30, 20]  # same cells and losses: the faster first
+    means = pd.DataFrame(ref + late).drop(columns="seed").assign(seeds=3)  # report's aggregate
+    table = claim_cells(means, "ours")
+    assert table["seed"].tolist() == [None] and table["lost"].tolist() == [3]
 
 
 def test_select_scores_every_kept_actor_and_copies_the_best(tmp_path, capsys):

@@ -31,7 +31,9 @@ import numpy as np
 import pandas as pd
 from hydra import compose, initialize_config_dir
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from mtorch.config import CONF_DIR, EvalConfig, register_configs, to_typed
 from mtorch.eval.__main__ import reject_grid_overrides
@@ -50,20 +52,24 @@ def claim_cells(results: pd.DataFrame, method: str, reference: str = REFERENCE) 
     """Per training seed of ``method`` in mtorch-eval's ``results``: the rows of grids A and B
     (``of``), those in which it solves every trial with TT at most ``reference``'s (``cells``),
     the trials it loses there and its mean TT difference to ``reference`` in %; sorted best
-    first (most cells, then fewest lost, then lowest mean difference)."""
+    first (most cells, then fewest lost, then lowest mean difference). Given the report's
+    means over seeds (``aggregate.csv``: no ``seed``, a ``seeds`` column), one row, seed None."""
     rows = results[results["grid"].isin(["A", "B"])]
+    if "seed" not in rows:
+        rows = rows.assign(seed=None)
     theirs = rows[rows["method"] == reference].set_index(KEY)["TT"]
     if theirs.empty:
         raise ValueError(f"no {reference} rows in grids A and B to compare {method} with")
     table = []
-    for seed, mine in rows[rows["method"] == method].groupby("seed"):
+    for seed, mine in rows[rows["method"] == method].groupby("seed", dropna=False):
         mine = mine.set_index(KEY)
         dtt = 100 * (mine["TT"] / theirs.reindex(mine.index) - 1)
         solved = np.isclose(mine["SR"], 1.0) & (dtt <= 0)  # no TT (nothing solved): not a cell
-        lost = ((1 - mine["SR"]) * mine["trials"]).round().sum()
+        per_seed = mine["seeds"].clip(lower=1) if "seeds" in mine else 1
+        lost = ((1 - mine["SR"]) * mine["trials"] * per_seed).round().sum()
         table.append(
             {
-                "seed": int(seed),
+                "seed": None if pd.isna(seed) else int(seed),
                 "cells": int(solved.sum()),
                 "of": len(mine),
                 "lost": int(lost),
@@ -168,8 +174,9 @@ def main(argv: list[str] | None = None) -> None:
                 raise FileNotFoundError(f"{run}: no such run dir")
             kept_actors(run), run_method(run)  # every run checked before any work
         eval_config(overrides, run_method(runs[0]), Path("."), [0])
-    except (FileNotFoundError, ValueError) as error:
-        parser.error(str(error))
+    except (FileNotFoundError, ValueError, HydraException, OmegaConfBaseException) as error:
+        cause = f": {error.__cause__}" if error.__cause__ else ""  # Hydra's reason for a bad value
+        parser.error(" ".join(f"{error}{cause}".split()))
     for run in runs:
         select(run, overrides)
 
