@@ -675,6 +675,10 @@ def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
         assert (tmp_path / "out" / name).is_file()
     with pytest.raises(SystemExit, match="no training runs"):
         training.main([str(tmp_path / "out" / "figures")])
+    linked = tmp_path / "linked"  # runs linked into another folder (a reproduction's train/)
+    linked.mkdir()
+    (linked / "ours").symlink_to(tmp_path / "runs" / "ours")
+    assert {s for m, s, _ in training.runs(linked) if m == "ours"} == {0, 1}
     training.main([str(tmp_path / "runs"), "--seeds", "1"])  # seed 1 alone: ours R1 6.0
     out = capsys.readouterr().out
     assert "6.00 ±" in out and "5.50 ±" not in out

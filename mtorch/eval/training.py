@@ -9,6 +9,7 @@ phase on one axis of environment frames that starts at 0 with the warm start.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pandas as pd
@@ -26,9 +27,10 @@ def runs(root: str | Path) -> list[tuple[str, int, Path]]:
     (``<method>/seed<k>``, ``<algo>/<method>/seed<k>``); when runs of several algorithms share a
     method and seed, the method is labelled ``<method> (<algo>)`` so that their curves stay
     apart."""
-    root = Path(root)
     found = []
-    for scalars in sorted(root.rglob("train/scalars")):
+    # os.walk, not Path.rglob: it follows symlinked folders (runs linked into a reproduction)
+    walked = (Path(d) for d, _, _ in os.walk(root, followlinks=True))
+    for scalars in sorted(d for d in walked if d.name == "scalars" and d.parent.name == "train"):
         run = scalars.parent.parent
         if run.name.startswith("seed") and run.name.removeprefix("seed").isdigit():
             found.append((run.parent.name, int(run.name.removeprefix("seed")), run))
