@@ -5,25 +5,15 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 import torch
+from conftest import TINY_EVAL_OVERRIDES
 from test_ppo import compose_ppo, weights
 
 from mtorch.eval.evaluate import evaluate
 from mtorch.eval.select import claim_cells, main
 from mtorch.train import train
 
-TINY_GRIDS = [
-    "trials=3",
-    "grid@grids.A=train_cell",
-    "grid@grids.B=train_cell",
-    "grids.A.n_robots=[2]",
-    "grids.A.n_objects=[2,3]",
-    "grids.B.n_robots=[2]",
-    "grids.B.n_objects=[2]",
-    "grids.B.heavy_prob=[0.0]",
-    "env.horizon=40",
-    "jobs=1",
-]
-"""Two cells in grid A, one in grid B, 3 trials, a 40 s horizon."""
+TINY_GRIDS = [o for o in TINY_EVAL_OVERRIDES if not o.startswith("methods=")]
+"""conftest's tiny eval (two cells in grid A, one in grid B); the selection sets the methods."""
 
 
 def rows(method: str, seed, cells: list[tuple[str, int, float, float]]) -> list[dict]:
