@@ -12,6 +12,7 @@ defaults:
   - method@method_defs.ours_es: ours_es
   - method@method_defs.ours_mappo_es: ours_mappo_es
   - method@method_defs.ours_mix: ours_mix
+  - method@method_defs.ours_mixp: ours_mixp
   - method@method_defs.ours_clock: ours_clock
   - method@method_defs.ours_nolisten: ours_nolisten
   - method@method_defs.local: local

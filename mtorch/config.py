@@ -540,6 +540,13 @@ class PPOConfig(ESPhase):
         return start * (end / start) ** done
 
 
+def cell_name(cell: TransportConfig, first: TransportConfig) -> str:
+    """An extra training cell's name in the logged metrics (``eval/<name>/…``): ``<N>x<M>``, and
+    ``_P<P>`` after it where its P is not the first (the study's) cell's."""
+    name = f"{cell.n_robots}x{cell.n_objects}"
+    return name if cell.heavy_prob == first.heavy_prob else f"{name}_P{cell.heavy_prob:g}"
+
+
 @dataclass
 class TrainConfig:
     """``mtorch-train``: one method, one seed."""
@@ -601,6 +608,14 @@ class TrainConfig:
                 "eval_action=sample needs a stochastic actor (algo=mappo or algo=ippo); "
                 f"this algo's actor is deterministic ({type(self.algo).__name__})"
             )
+        if isinstance(self.algo, PPOConfig):
+            cells = self.algo.training_cells(self.env)
+            names = [(c.n_robots, c.n_objects, c.heavy_prob) for c in cells]
+            if len(set(names)) < len(names):
+                raise ValueError(
+                    f"algo.extra_cells={[list(c) for c in self.algo.extra_cells]!r} names a "
+                    f"cell twice (with the env's own, N, M, P: {names})"
+                )
 
 
 def register_configs() -> None:

@@ -33,6 +33,7 @@ RECIPES = {
     "ours_es": ("es", None),
     "ours_mappo_es": ("mappo", "algo.es_iterations="),
     "ours_mix": ("mappo", "algo.extra_cells="),
+    "ours_mixp": ("mappo", "algo.extra_cells="),
     "ours_clock": ("mappo", "algo.stuck_clock="),
 }
 """Learned methods named for a recipe, not the algorithm: the ``algo`` each trains with and the

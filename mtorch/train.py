@@ -35,7 +35,14 @@ from tqdm import tqdm
 
 from mtorch.algos import maddpg, ppo
 from mtorch.algos.es import EvolutionStrategies
-from mtorch.config import CONF_DIR, PPOConfig, TrainConfig, register_configs, to_typed
+from mtorch.config import (
+    CONF_DIR,
+    PPOConfig,
+    TrainConfig,
+    cell_name,
+    register_configs,
+    to_typed,
+)
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import EXPLORATION, BlockPolicy, RNGStream, evaluate_cell, stream_seed
 from mtorch.io import atomic_write, atomic_write_text, crash_point, removed_if_left_empty
@@ -278,11 +285,11 @@ def _evolve(learner, cfg: TrainConfig, env_cfg, ckpt_dir: Path, logger, counters
 def _evaluate(actors: list, cfg: TrainConfig, cells: list) -> dict[str, float]:
     """SR and TT over held-out trials (SPEC §4), with the action ``cfg.eval_action`` says (the
     mean by default), at each training cell (``actors[i]`` acts in ``cells[i]``): ``eval/…`` at
-    the first, ``eval/<N>x<M>/…`` at the others, and with several cells ``select/SR``,
+    the first, ``eval/<name>/…`` at the others (``cell_name``), and with several cells ``select/SR``,
     ``select/TT``, their means, which choose ``best.pt``. Sampled actions draw from a private
     stream, so the training RNG is untouched."""
     evaluation = {}
-    prefixes = ["eval/"] + [f"eval/{c.n_robots}x{c.n_objects}/" for c in cells[1:]]
+    prefixes = ["eval/"] + [f"eval/{cell_name(c, cells[0])}/" for c in cells[1:]]
     for actor, cell, prefix in zip(actors, cells, prefixes, strict=True):
         eval_cfg = dataclasses.replace(cell, horizon=cfg.eval_horizon)
         policy = actor

@@ -22,6 +22,7 @@ EXPECTED_METHODS = {
     "ours_es": ("learned", True, True, True),
     "ours_mappo_es": ("learned", True, True, True),
     "ours_mix": ("learned", True, True, True),
+    "ours_mixp": ("learned", True, True, True),
     "ours_clock": ("learned", True, True, True),
     "ours_nolisten": ("learned", False, True, True),
     "local": ("learned", False, True, True),

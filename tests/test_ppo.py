@@ -236,6 +236,8 @@ def test_structured_action_distribution():
         ("algo.extra_cells=[[6]]", r"entry \[6\]"),
         ("algo.extra_cells=[[6,10,1.5]]", r"entry \[6, 10, 1.5\]"),
         ("algo.extra_cells=[[6.5,10]]", r"entry \[6.5, 10\]"),
+        ("algo.extra_cells=[[2,3]]", r"\[\[2, 3\]\] names a cell twice"),  # the env's own
+        ("algo.extra_cells=[[3,4],[3,4,0.5]]", "names a cell twice"),
         ("eval_action=greedy", "eval_action='greedy'"),
         ("eval_concentration_scale=30", "needs eval_action=sample"),
         ("eval_action=sample eval_concentration_scale=-1", "eval_concentration_scale=-1"),
@@ -247,9 +249,10 @@ def test_bad_ppo_values_fail(override, match):
 
 
 def test_extra_cells_train_one_actor_and_evaluate_every_cell(tmp_path):
-    """A curriculum over team sizes: the N=3 cell's actor is the N=2 actor's parameters
-    themselves, one optimiser step moves both, and every cell is evaluated and selects."""
-    cfg = compose_ppo(["algo.extra_cells=[[3,4,0.25]]"])
+    """A curriculum over team sizes: the N=3 cells' actor is the N=2 actor's parameters
+    themselves, one optimiser step moves both, and every cell is evaluated under a name of its
+    own (two cells of one size told apart by P) and selects."""
+    cfg = compose_ppo(["algo.extra_cells=[[3,4,0.25],[3,4]]"])
     envs = [
         TransportEnv(c, num_envs=4, seed=i)
         for i, c in enumerate(cfg.algo.training_cells(cfg.method.env_config(cfg.env)))
@@ -257,21 +260,23 @@ def test_extra_cells_train_one_actor_and_evaluate_every_cell(tmp_path):
     assert [(e.cfg.n_robots, e.cfg.n_objects, e.cfg.heavy_prob) for e in envs] == [
         (2, 3, 0.5),
         (3, 4, 0.25),
+        (3, 4, 0.5),
     ]
     learner = ppo.PPO(cfg.algo, envs, "cpu")
-    small, large = (cell.actor for cell in learner.cells)
+    small, large, _ = (cell.actor for cell in learner.cells)
     assert {id(p) for p in small.parameters()} == {id(p) for p in large.parameters()}
     before = [p.detach().clone() for p in large.parameters()]
     learner.start()
     metrics = learner.step()
     learner.close()
     assert any(not torch.equal(a, p) for a, p in zip(before, large.parameters()))
-    assert learner.frames == 2 * cfg.algo.frames_per_batch
+    assert learner.frames == 3 * cfg.algo.frames_per_batch
     assert math.isfinite(metrics["train/loss_objective"])
     metrics = train(cfg, tmp_path)
-    for key in ("eval/SR", "eval/3x4/SR", "select/SR", "select/TT", "eval/3x4/TT"):
+    cells = ("eval/", "eval/3x4_P0.25/", "eval/3x4/")
+    for key in [c + m for c in cells for m in ("SR", "TT")] + ["select/SR", "select/TT"]:
         assert key in metrics, key
-    assert metrics["select/SR"] == (metrics["eval/SR"] + metrics["eval/3x4/SR"]) / 2
+    assert metrics["select/SR"] == sum(metrics[c + "SR"] for c in cells) / 3
 
 
 def test_schedules_are_linear_over_the_budget():

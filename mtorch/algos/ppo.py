@@ -33,7 +33,7 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from mtorch.algos.rollout import EpisodeReturns, whole_batches
-from mtorch.config import PPOConfig
+from mtorch.config import PPOConfig, cell_name
 from mtorch.envs import TransportEnv
 from mtorch.modules.policy import (
     LOG_PROB,
@@ -58,11 +58,6 @@ class Cell:
     returns: EpisodeReturns
     batches: object = None
     collector: Collector | None = None
-
-    @property
-    def name(self) -> str:
-        cfg = self.env.cfg
-        return f"{cfg.n_robots}x{cfg.n_objects}"
 
 
 class PPO:
@@ -168,7 +163,7 @@ class PPO:
 
     def step(self) -> dict[str, float]:
         """Collect one batch of every cell and run the PPO epochs on them. Returns ``train/…``
-        metrics: the returns of the first cell's episodes, ``train/<N>x<M>/…`` of the others'."""
+        metrics: the returns of the first cell's episodes, ``train/<name>/…`` of the others' (``cell_name``)."""
         algo = self.algo
         tick = time.perf_counter()
         batches = [next(cell.batches) for cell in self.cells]  # each [num_envs, T]
@@ -176,7 +171,8 @@ class PPO:
         tick = time.perf_counter()
         stats = {}
         for index, (cell, data) in enumerate(zip(self.cells, batches)):
-            prefix = "train/" if index == 0 else f"train/{cell.name}/"
+            name = cell_name(cell.env.cfg, self.env.cfg)
+            prefix = "train/" if index == 0 else f"train/{name}/"
             cell_stats = cell.returns.update(data)
             stats.update({prefix + k.removeprefix("train/"): v for k, v in cell_stats.items()})
             self.frames += data.numel()

@@ -25,8 +25,8 @@ template: |-
     grid@grids.A, grid@grids.B   a, b, c, train_cell ('~grids.B' drops a grid;
                                  +grid@grids.C=c adds grid C, large teams)
     env                          transport
-    methods (a list, not a group): ours, ours_es, ours_mappo_es, ours_mix, ours_clock, local,
-                                   nocom, nodynamics, nearest, one, nearest_one, handset,
+    methods (a list, not a group): ours, ours_es, ours_mappo_es, ours_mix, ours_mixp,
+                                   ours_clock, local, nocom, nodynamics, nearest, one, nearest_one, handset,
                                    eager_handset, oracle; ours_nolisten (Ours' actors with
                                    listening off, an analysis: allow_method_mismatch=true)
 

@@ -12,10 +12,11 @@ template: |-
   the recipe and budget: quick (MAPPO on a tiny budget, minutes, the default), reference (the
   published MAPPO actors), reference_es (the published ours_es: imitation + ES), reference_mix
   (ours_mix: MAPPO on two team sizes, 3e7 frames, the actor chosen on the grids' held-out
-  trials), paper (MAPPO at the study's 3e7 frames x 3 seeds). select=true chooses each run's
-  actor on held-out trials of every grid cell (python -m mtorch.eval.select) instead of its
-  training cells. publish=<dir> copies the report, the selected actors and the resolved
-  configs into <dir>.
+  trials), reference_mixp (ours_mixp: the same with (6, 10) at P = 0 and P = 1 added), paper
+  (MAPPO at the study's 3e7 frames x 3 seeds). select=true chooses each run's actor on
+  held-out trials of every grid cell (python -m mtorch.eval.select) instead of its training
+  cells. publish=<dir> copies the report, the selected actors and the resolved configs into
+  <dir>.
 
   == Examples ==
     mtorch-reproduce                                   # preset=quick
@@ -25,7 +26,7 @@ template: |-
 
   == Config groups (group=option) ==
     preset          paper, quick, reference, reference_es, reference_mix,
-                    reference_sampled
+                    reference_mixp, reference_sampled
 
   == Keys ==
     methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, select,

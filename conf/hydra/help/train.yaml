@@ -26,8 +26,8 @@ template: |-
     mtorch-train -m +sweep=train                           # every learned method x 3 seeds
 
   == Config groups (group=option) ==
-    method          ours, ours_es, ours_mappo_es, ours_mix, ours_clock, local, nocom,
-                    nodynamics
+    method          ours, ours_es, ours_mappo_es, ours_mix, ours_mixp, ours_clock, local,
+                    nocom, nodynamics
                     (learned methods)
     algo            mappo (the default), ippo (from scratch); es, maddpg, maddpg_bc,
                     maddpg_handset
