@@ -4,7 +4,8 @@
 # preset=reference_mix otherwise: 1000 held-out trials per training cell every ~2e6 frames,
 # sampled actions at Beta concentrations x30, every evaluated actor kept and the published one
 # chosen on held-out trials of every grid cell (select=true), then scored on the test trials.
-# Published in outputs/reference/ours_mixp/ (docs/experiments.md).
+# Measured in docs/experiments.md ("The curriculum with all-light and all-heavy scenarios", one
+# seed); not published: it was behind ours_mix in every grid cell.
 algo: mappo
 methods: [ours_mixp]
 seeds: [0, 1, 2]
