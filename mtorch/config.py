@@ -609,12 +609,13 @@ class TrainConfig:
                 f"this algo's actor is deterministic ({type(self.algo).__name__})"
             )
         if isinstance(self.algo, PPOConfig):
-            cells = self.algo.training_cells(self.env)
-            names = [(c.n_robots, c.n_objects, c.heavy_prob) for c in cells]
-            if len(set(names)) < len(names):
+            cells = [
+                (c.n_robots, c.n_objects, c.heavy_prob) for c in self.algo.training_cells(self.env)
+            ]
+            if len(set(cells)) < len(cells):
                 raise ValueError(
                     f"algo.extra_cells={[list(c) for c in self.algo.extra_cells]!r} names a "
-                    f"cell twice (with the env's own, N, M, P: {names})"
+                    f"cell twice (with the env's own, N, M, P: {cells})"
                 )
 
 

@@ -81,6 +81,7 @@ class PPO:
         }
         self.actor = make_stochastic_actor(self.env, **self.actor_args).to(device)
         self.cells = [self._cell(env, device) for env in envs]
+        self.prefixes = ["train/"] + [f"train/{cell_name(e.cfg, self.env.cfg)}/" for e in envs[1:]]
         parameters = dict.fromkeys(p for cell in self.cells for p in cell.loss.parameters())
         self.parameters = list(parameters)  # the actor's once, then each cell's value
         # foreach: the same arithmetic as the per-tensor loop torch picks on CPU, bit for bit, in
@@ -163,16 +164,15 @@ class PPO:
 
     def step(self) -> dict[str, float]:
         """Collect one batch of every cell and run the PPO epochs on them. Returns ``train/…``
-        metrics: the returns of the first cell's episodes, ``train/<name>/…`` of the others' (``cell_name``)."""
+        metrics: the returns of the first cell's episodes, ``train/<name>/…`` of the others'
+        (``cell_name``)."""
         algo = self.algo
         tick = time.perf_counter()
         batches = [next(cell.batches) for cell in self.cells]  # each [num_envs, T]
         self.timers["collect"] += time.perf_counter() - tick
         tick = time.perf_counter()
         stats = {}
-        for index, (cell, data) in enumerate(zip(self.cells, batches)):
-            name = cell_name(cell.env.cfg, self.env.cfg)
-            prefix = "train/" if index == 0 else f"train/{name}/"
+        for prefix, cell, data in zip(self.prefixes, self.cells, batches):
             cell_stats = cell.returns.update(data)
             stats.update({prefix + k.removeprefix("train/"): v for k, v in cell_stats.items()})
             self.frames += data.numel()
