@@ -16,6 +16,7 @@ defaults:
   - method@method_defs.ours_clock: ours_clock
   - method@method_defs.ours_nolisten: ours_nolisten
   - method@method_defs.local: local
+  - method@method_defs.local_mix: local_mix
   - method@method_defs.nocom: nocom
   - method@method_defs.nodynamics: nodynamics
   - method@method_defs.nearest: nearest

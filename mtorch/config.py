@@ -1,16 +1,19 @@
 """Typed configuration schemas behind every YAML in ``conf/``, and their conversion.
 
-The Hydra entry points compose a config, call :func:`to_typed` once and hand the plain dataclass
-to a library function that never imports Hydra.
+The Hydra entry points compose a config, call :func:`to_typed` once (inside
+:func:`usage_errors`) and hand the plain dataclass to a library function that never imports Hydra.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import math
 import re
+import sys
 import typing
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +197,7 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ValueError(f"trials={self.trials!r} must be >= 1")
+        check_seeds(seed=self.seed, train_seeds=self.train_seeds)
         if self.jobs < 1 or self.threads < 1:
             raise ValueError(f"jobs={self.jobs!r} and threads={self.threads!r} must be >= 1")
         check_action(self.action, self.concentration_scale, "")
@@ -599,6 +603,7 @@ class TrainConfig:
             raise ValueError(f"method.policy={self.method.policy!r}: only learned methods train")
         if self.logger not in ("csv", "tensorboard", "wandb"):
             raise ValueError(f"logger={self.logger!r} must be csv, tensorboard or wandb")
+        check_seeds(seed=self.seed, eval_seed=self.eval_seed)
         for name in ("eval_every", "checkpoint_every", "eval_trials", "eval_horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -630,6 +635,25 @@ def register_configs() -> None:
     cs.store(group="algo", name="ppo_schema", node=PPOConfig)
     cs.store(group="env", name="transport_schema", node=TransportConfig)
     cs.store(group="method", name="method_schema", node=MethodConfig)
+
+
+def check_seeds(**seeds: int | list[int]) -> None:
+    """Seeds are integers >= 0 (numpy's and torch's generators refuse negative ones)."""
+    for name, value in seeds.items():
+        if any(seed < 0 for seed in (value if isinstance(value, list) else [value])):
+            raise ValueError(f"{name}={value!r}: seeds must be >= 0")
+
+
+@contextlib.contextmanager
+def usage_errors(prog: str) -> Iterator[None]:
+    """Within: a ValueError or FileNotFoundError (a bad value or a missing input, found before any
+    work) ends the command with one line that names it, exit status 2 as argparse's usage errors,
+    instead of a traceback."""
+    try:
+        yield
+    except (ValueError, FileNotFoundError) as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def to_typed(cfg: DictConfig, schema: type) -> Any:

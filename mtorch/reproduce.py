@@ -25,7 +25,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from mtorch.config import CONF_DIR, to_typed
+from mtorch.config import CONF_DIR, check_seeds, to_typed, usage_errors
 from mtorch.io import atomic_write, atomic_write_text, removed_if_left_empty
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
@@ -35,6 +35,7 @@ RECIPES = {
     "ours_mix": ("mappo", "algo.extra_cells="),
     "ours_mixp": ("mappo", "algo.extra_cells="),
     "ours_clock": ("mappo", "algo.stuck_clock="),
+    "local_mix": ("mappo", "algo.extra_cells="),
 }
 """Learned methods named for a recipe, not the algorithm: the ``algo`` each trains with and the
 train override it needs."""
@@ -90,6 +91,9 @@ class ReproduceConfig:
             raise ValueError(f"eval_methods={unknown} unknown; known: {ALL_METHODS}")
         if self.jobs < 1:
             raise ValueError(f"jobs={self.jobs!r} must be >= 1")
+        if not self.seeds:
+            raise ValueError("seeds=[] is empty: give at least one training seed")
+        check_seeds(seeds=self.seeds)
 
 
 def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
@@ -108,7 +112,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
 
     start = time.perf_counter()
     runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
-    _check_recipes(cfg, [run for run in runs if not _trained(output_dir / "train", *run)])
+    _check_runs(cfg, [run for run in runs if not _trained(output_dir / "train", *run)])
     _say(
         f"[1/3] training {len(runs)} runs (algo={cfg.algo}), {cfg.jobs} at a time, logs in "
         f"{output_dir / 'train'}/<method>/seed<k>/stdout.log"
@@ -236,6 +240,49 @@ def _trained(root: Path, method: str, seed: int) -> bool:
     return (root / method / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
 
 
+def _check_runs(cfg: ReproduceConfig, to_train: list[tuple[str, int]]) -> None:
+    """Before any work: refuse to train a recipe method (``RECIPES``) with another recipe than
+    its name says, and compose every method's training config and the evaluation's with their
+    overrides, so that a bad value fails here and not in each run's log."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from mtorch.config import EvalConfig, TrainConfig, register_configs
+
+    _check_recipes(cfg, to_train)
+    register_configs()
+    composed = [
+        (
+            "train_overrides",
+            "train",
+            TrainConfig,
+            [f"method={m}", f"algo={cfg.algo}", *cfg.train_overrides],
+        )
+        for m in sorted({m for m, _ in to_train})
+    ]
+    composed.append(("eval_overrides", "eval", EvalConfig, cfg.eval_overrides))
+    for field_name, config, schema, overrides in composed:
+        try:
+            to_typed(_compose(config, overrides), schema)
+        except (HydraException, OmegaConfBaseException, ValueError) as error:
+            cause = f": {error.__cause__}" if error.__cause__ else ""
+            given = getattr(cfg, field_name)
+            raise ValueError(
+                f"{field_name}={given}: {' '.join(f'{error}{cause}'.split())}"
+            ) from None
+
+
+def _compose(config: str, overrides: list[str]) -> DictConfig:
+    """``config`` of conf/ with ``overrides``, inside this Hydra app or outside any."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return compose(config, overrides)
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config, overrides)
+
+
 def _check_recipes(cfg: ReproduceConfig, to_train: list[tuple[str, int]]) -> None:
     """Refuse to train a recipe method (``RECIPES``) with another recipe than its name says."""
     for method in sorted({m for m, _ in to_train} & set(RECIPES)):
@@ -293,9 +340,10 @@ def _report(cfg: ReproduceConfig, output_dir: Path) -> None:
     from mtorch.eval.training import read_curves
 
     results = pd.read_csv(output_dir / "eval" / "results.csv").astype({"seed": "Int64"})
-    curves = (
-        read_curves(output_dir / "train") if any((output_dir / "train").glob("*/seed*")) else None
-    )
+    try:
+        curves = read_curves(output_dir / "train")
+    except FileNotFoundError:  # no run logged a curve (every one failed): a report without them
+        curves = None
     trials_csv = output_dir / "eval" / "trials.csv"  # per_trial=true: the paired statistics
     trials = pd.read_csv(trials_csv).astype({"seed": "Int64"}) if trials_csv.is_file() else None
     write_report(
@@ -321,8 +369,10 @@ _register()
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="reproduce")
 def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
-    with removed_if_left_empty(output_dir):
+    with removed_if_left_empty(output_dir), usage_errors("mtorch-reproduce"):
         typed = to_typed(cfg, ReproduceConfig)
+        runs = [(m, s) for m in typed.methods for s in typed.seeds]
+        _check_runs(typed, [run for run in runs if not _trained(output_dir / "train", *run)])
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     summary = reproduce(typed, output_dir)
     print(json.dumps(summary["timing"], indent=2))

@@ -42,6 +42,7 @@ from mtorch.config import (
     cell_name,
     register_configs,
     to_typed,
+    usage_errors,
 )
 from mtorch.envs import TransportEnv
 from mtorch.eval.evaluate import EXPLORATION, BlockPolicy, RNGStream, evaluate_cell, stream_seed
@@ -481,7 +482,8 @@ def main(cfg: DictConfig) -> float:
 
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     with removed_if_left_empty(output_dir):
-        typed = to_typed(cfg, TrainConfig)
+        with usage_errors("mtorch-train"):
+            typed = to_typed(cfg, TrainConfig)
         print(f"mtorch-train: writing to {output_dir}")
         metrics = train(typed, output_dir)
     cost = objective(metrics)

@@ -122,7 +122,9 @@ def test_a_rejected_config_touches_nothing(tmp_path):
     assert ok.returncode == 0, ok.stderr[-3000:]
     before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
     bad = run_cli([f"hydra.run.dir={run}", "env.light_mass=-1"], tmp_path)
-    assert bad.returncode != 0 and "env.light_mass=-1" in bad.stderr
+    # one line that names the value, a usage error's status, no traceback
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert bad.stderr.strip().splitlines()[-1].startswith("mtorch-train: error: env.light_mass=-1")
     assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
     fresh = run_cli([f"hydra.run.dir={tmp_path}/fresh", "env.light_mass=-1"], tmp_path)
     assert fresh.returncode != 0 and not (tmp_path / "fresh").exists()

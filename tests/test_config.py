@@ -26,6 +26,7 @@ EXPECTED_METHODS = {
     "ours_clock": ("learned", True, True, True),
     "ours_nolisten": ("learned", False, True, True),
     "local": ("learned", False, True, True),
+    "local_mix": ("learned", False, True, True),
     "nocom": ("learned", False, False, True),
     "nodynamics": ("learned", False, False, False),
     "nearest": ("nearest", True, True, True),
@@ -218,6 +219,8 @@ def test_unknown_method_fails_with_a_clear_message(compose_eval):
         ("env.action_mode=bogus", "bogus"),
         ("method_defs.one.policy=bogus", "bogus"),
         ("trials=0", "trials=0"),
+        ("seed=-1", "seed=-1"),
+        ("train_seeds=[0,-2]", r"train_seeds=\[0, -2\]"),
     ],
 )
 def test_bad_value_through_hydra_names_key_and_value(compose_eval, override, shown):

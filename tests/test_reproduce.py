@@ -133,7 +133,24 @@ def test_cli_rejects_a_bad_method():
         timeout=120,
         check=False,
     )
-    assert result.returncode != 0 and "only learned methods train" in result.stderr
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.startswith("mtorch-reproduce: error: methods=['nearest']: only learned")
+
+
+@pytest.mark.parametrize(
+    "changes,shown",
+    [
+        ({"train_overrides": ["algo.lr=-1"]}, r"train_overrides=\['algo.lr=-1'\]: algo.lr=-1.0"),
+        ({"train_overrides": ["algo.lrr=1"]}, "algo.lrr"),
+        ({"eval_overrides": ["trials=0"]}, "eval_overrides=.*trials=0"),
+        ({"seeds": [0, -1]}, r"seeds=\[0, -1\]"),
+    ],
+)
+def test_bad_overrides_fail_before_any_run(tmp_path, changes, shown):
+    """A value every run would reject is refused once, before a run starts, naming it."""
+    with pytest.raises(ValueError, match=shown):
+        reproduce(ReproduceConfig(**{"methods": ["ours"], "seeds": [0], **changes}), tmp_path)
+    assert not (tmp_path / "train").exists()
 
 
 def test_a_recipe_method_is_not_trained_by_another_recipe(tmp_path):

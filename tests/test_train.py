@@ -162,6 +162,8 @@ def test_bad_algo_key_fails(override):
         ("algo.batch_size=0", "algo.batch_size=0"),
         ("algo.action_margin=-0.1", "algo.action_margin=-0.1"),
         ("method=nearest", "only learned methods train"),
+        ("seed=-1", "seed=-1"),
+        ("eval_seed=-5", "eval_seed=-5"),
     ],
 )
 def test_bad_algo_value_fails(override, match):

@@ -8,8 +8,15 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
-from mtorch.config import CONF_DIR, GRID_AXES, EvalConfig, register_configs, to_typed
-from mtorch.eval.evaluate import evaluate
+from mtorch.config import (
+    CONF_DIR,
+    GRID_AXES,
+    EvalConfig,
+    register_configs,
+    to_typed,
+    usage_errors,
+)
+from mtorch.eval.evaluate import evaluate, find_checkpoints
 from mtorch.eval.tables import results_markdown
 from mtorch.io import atomic_write_text, removed_if_left_empty
 
@@ -32,14 +39,15 @@ def reject_grid_overrides(overrides: list[str]) -> None:
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
 def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
-    with removed_if_left_empty(output_dir):
+    with removed_if_left_empty(output_dir), usage_errors("mtorch-eval"):
         reject_grid_overrides(list(HydraConfig.get().overrides.task))
         typed = to_typed(cfg, EvalConfig)
+        seeds = find_checkpoints(typed)
     # the resolved config, once it is valid (Hydra itself writes nothing into the folder)
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     print(f"mtorch-eval: writing to {output_dir}", flush=True)
     start = time.perf_counter()
-    results = evaluate(typed, output_dir)
+    results = evaluate(typed, output_dir, seeds)
     elapsed = time.perf_counter() - start
     print(results_markdown(results), end="")
     print(

@@ -510,11 +510,15 @@ def find_checkpoints(cfg: EvalConfig) -> dict[str, list[int | None]]:
     return seeds
 
 
-def evaluate(cfg: EvalConfig, output_dir: str | Path | None = None) -> pd.DataFrame:
+def evaluate(
+    cfg: EvalConfig, output_dir: str | Path | None = None, seeds: dict | None = None
+) -> pd.DataFrame:
     """Every method of ``cfg.methods`` in every cell of every grid; one row per cell x method x
     training seed (scripted methods have no seed), in that order, computed as the batches of
-    :func:`plan` by ``cfg.jobs`` processes. Writes the tables into ``output_dir``."""
-    seeds = find_checkpoints(cfg)  # a missing or mismatched checkpoint fails before any work
+    :func:`plan` by ``cfg.jobs`` processes. Writes the tables into ``output_dir``. ``seeds``:
+    :func:`find_checkpoints`' answer where the caller has it already."""
+    if seeds is None:  # a missing or mismatched checkpoint fails before any work
+        seeds = find_checkpoints(cfg)
     batches = sorted(plan(cfg, seeds), key=lambda b: -b.cost(cfg.trials))  # longest first
     run = functools.partial(_run_batch, cfg)
     progress = functools.partial(tqdm, total=len(batches), desc="eval", unit="batch", leave=False)

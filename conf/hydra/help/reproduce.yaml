@@ -12,8 +12,9 @@ template: |-
   the recipe and budget: quick (MAPPO on a tiny budget, minutes, the default), reference (the
   published MAPPO actors), reference_es (the published ours_es: imitation + ES), reference_mix
   (ours_mix: MAPPO on two team sizes, 3e7 frames, the actor chosen on the grids' held-out
-  trials), reference_mixp (ours_mixp: the same with (6, 10) at P = 0 and P = 1 added), paper
-  (MAPPO at the study's 3e7 frames x 3 seeds). select=true chooses each run's actor on
+  trials), reference_mixp (ours_mixp: the same with (6, 10) at P = 0 and P = 1 added),
+  reference_mix_local (ours_mix and local_mix, Local trained the same way), paper (MAPPO at
+  the study's 3e7 frames x 3 seeds). select=true chooses each run's actor on
   held-out trials of every grid cell (python -m mtorch.eval.select) instead of its training
   cells. publish=<dir> copies the report, the selected actors and the resolved configs into
   <dir>.
@@ -26,7 +27,7 @@ template: |-
 
   == Config groups (group=option) ==
     preset          paper, quick, reference, reference_es, reference_mix,
-                    reference_mixp, reference_sampled
+                    reference_mix_local, reference_mixp, reference_sampled
 
   == Keys ==
     methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, select,

@@ -27,7 +27,7 @@ template: |-
 
   == Config groups (group=option) ==
     method          ours, ours_es, ours_mappo_es, ours_mix, ours_mixp, ours_clock, local,
-                    nocom, nodynamics
+                    local_mix, nocom, nodynamics
                     (learned methods)
     algo            mappo (the default), ippo (from scratch); es, maddpg, maddpg_bc,
                     maddpg_handset
