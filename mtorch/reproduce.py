@@ -111,8 +111,8 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     )
 
     start = time.perf_counter()
+    check(cfg, output_dir)
     runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
-    _check_runs(cfg, [run for run in runs if not _trained(output_dir / "train", *run)])
     _say(
         f"[1/3] training {len(runs)} runs (algo={cfg.algo}), {cfg.jobs} at a time, logs in "
         f"{output_dir / 'train'}/<method>/seed<k>/stdout.log"
@@ -240,15 +240,17 @@ def _trained(root: Path, method: str, seed: int) -> bool:
     return (root / method / f"seed{seed}" / "checkpoints" / "actor.pt").is_file()
 
 
-def _check_runs(cfg: ReproduceConfig, to_train: list[tuple[str, int]]) -> None:
+def check(cfg: ReproduceConfig, output_dir: Path) -> None:
     """Before any work: refuse to train a recipe method (``RECIPES``) with another recipe than
-    its name says, and compose every method's training config and the evaluation's with their
-    overrides, so that a bad value fails here and not in each run's log."""
+    its name says, and compose the training config of every method still to train and the
+    evaluation's with their overrides, so that a bad value fails here, not in each run's log."""
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from mtorch.config import EvalConfig, TrainConfig, register_configs
 
+    runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
+    to_train = [run for run in runs if not _trained(output_dir / "train", *run)]
     _check_recipes(cfg, to_train)
     register_configs()
     composed = [
@@ -371,8 +373,7 @@ def main(cfg: DictConfig) -> None:
     output_dir = Path(HydraConfig.get().runtime.output_dir)
     with removed_if_left_empty(output_dir), usage_errors("mtorch-reproduce"):
         typed = to_typed(cfg, ReproduceConfig)
-        runs = [(m, s) for m in typed.methods for s in typed.seeds]
-        _check_runs(typed, [run for run in runs if not _trained(output_dir / "train", *run)])
+        check(typed, output_dir)  # reproduce() checks again, for callers from Python
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     summary = reproduce(typed, output_dir)
     print(json.dumps(summary["timing"], indent=2))
