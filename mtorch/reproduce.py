@@ -228,11 +228,13 @@ def publish(
     for source, target in copies.items():
         if source.is_file():
             atomic_write(target, lambda tmp, source=source: shutil.copyfile(source, tmp))
+    from mtorch.eval.report import regenerate, update_docs
+
     repo = Path(CONF_DIR).parent
     if dest.resolve() == (repo / "outputs" / "reference").resolve():
-        from mtorch.eval.report import update_docs
-
         update_docs(dest, repo)  # docs/results.md and the README's results block
+    else:  # the copied pages name the run's report/ folder: rewrite them to name this one
+        regenerate(dest, repo, docs=False)
     _say(f"published into {dest}")
 
 

@@ -88,6 +88,8 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
     assert (report / "training_curves.csv").is_file()
     for name in ("timing.json", "grid_a.md", "training_curves.csv", "figures/sr_tt_vs_m.png"):
         assert (published / name).is_file(), name
+    page = (published / "report.md").read_text()  # names the published folder, not the run's
+    assert f"[`{published}/`](./)" in page and str(report) not in page
     for method, seed in [("ours", 0), ("ours", 1), ("local", 0), ("local", 1)]:
         actor = published / "checkpoints" / method / f"seed{seed}.pt"
         assert (
