@@ -18,7 +18,9 @@ defaults:
   - method@method_defs.local: local
   - method@method_defs.local_mix: local_mix
   - method@method_defs.nocom: nocom
+  - method@method_defs.nocom_mix: nocom_mix
   - method@method_defs.nodynamics: nodynamics
+  - method@method_defs.nodynamics_mix: nodynamics_mix
   - method@method_defs.nearest: nearest
   - method@method_defs.one: one
   - method@method_defs.nearest_one: nearest_one

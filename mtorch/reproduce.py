@@ -36,6 +36,8 @@ RECIPES = {
     "ours_mixp": ("mappo", "algo.extra_cells="),
     "ours_clock": ("mappo", "algo.stuck_clock="),
     "local_mix": ("mappo", "algo.extra_cells="),
+    "nocom_mix": ("mappo", "algo.extra_cells="),
+    "nodynamics_mix": ("mappo", "algo.extra_cells="),
 }
 """Learned methods named for a recipe, not the algorithm: the ``algo`` each trains with and the
 train override it needs."""

@@ -26,8 +26,9 @@ template: |-
                                  +grid@grids.C=c adds grid C, large teams)
     env                          transport
     methods (a list, not a group): ours, ours_es, ours_mappo_es, ours_mix, ours_mixp,
-                                   ours_clock, local, local_mix, nocom, nodynamics, nearest,
-                                   one, nearest_one, handset, eager_handset, oracle;
+                                   ours_clock, local, nocom, nodynamics, local_mix,
+                                   nocom_mix, nodynamics_mix, nearest, one, nearest_one,
+                                   handset, eager_handset, oracle;
                                    ours_nolisten (Ours' actors with listening off, an
                                    analysis: allow_method_mismatch=true)
 

@@ -27,7 +27,7 @@ template: |-
 
   == Config groups (group=option) ==
     method          ours, ours_es, ours_mappo_es, ours_mix, ours_mixp, ours_clock, local,
-                    local_mix, nocom, nodynamics
+                    nocom, nodynamics, local_mix, nocom_mix, nodynamics_mix
                     (learned methods)
     algo            mappo (the default), ippo (from scratch); es, maddpg, maddpg_bc,
                     maddpg_handset
