@@ -656,6 +656,25 @@ def usage_errors(prog: str) -> Iterator[None]:
         raise SystemExit(2) from None
 
 
+def compose_config(name: str, overrides: list[str]) -> DictConfig:
+    """``conf/<name>.yaml`` composed with ``overrides``, inside a running Hydra app or outside
+    any (the schemas registered, :func:`register_configs`)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    register_configs()
+    if GlobalHydra.instance().is_initialized():
+        return compose(name, overrides)
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(name, overrides)
+
+
+def error_line(error: BaseException) -> str:
+    """``error`` and the reason Hydra or OmegaConf chained to it, on one line."""
+    cause = f": {error.__cause__}" if error.__cause__ else ""
+    return " ".join(f"{error}{cause}".split())
+
+
 def to_typed(cfg: DictConfig, schema: type) -> Any:
     """Convert a composed config to its dataclass, refusing keys the schema does not have.
 

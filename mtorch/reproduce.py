@@ -251,12 +251,11 @@ def check(cfg: ReproduceConfig, output_dir: Path) -> None:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from mtorch.config import EvalConfig, TrainConfig, register_configs
+    from mtorch.config import EvalConfig, TrainConfig, compose_config, error_line
 
     runs = [(m, s) for m in cfg.methods for s in cfg.seeds]
     to_train = [run for run in runs if not _trained(output_dir / "train", *run)]
     _check_recipes(cfg, to_train)
-    register_configs()
     composed = [
         (
             "train_overrides",
@@ -269,24 +268,11 @@ def check(cfg: ReproduceConfig, output_dir: Path) -> None:
     composed.append(("eval_overrides", "eval", EvalConfig, cfg.eval_overrides))
     for field_name, config, schema, overrides in composed:
         try:
-            to_typed(_compose(config, overrides), schema)
+            to_typed(compose_config(config, overrides), schema)
         except (HydraException, OmegaConfBaseException, ValueError) as error:
-            cause = f": {error.__cause__}" if error.__cause__ else ""
-            given = getattr(cfg, field_name)
             raise ValueError(
-                f"{field_name}={given}: {' '.join(f'{error}{cause}'.split())}"
+                f"{field_name}={getattr(cfg, field_name)}: {error_line(error)}"
             ) from None
-
-
-def _compose(config: str, overrides: list[str]) -> DictConfig:
-    """``config`` of conf/ with ``overrides``, inside this Hydra app or outside any."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    if GlobalHydra.instance().is_initialized():
-        return compose(config, overrides)
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(config, overrides)
 
 
 def _check_recipes(cfg: ReproduceConfig, to_train: list[tuple[str, int]]) -> None:

@@ -287,8 +287,8 @@ def _evaluate(actors: list, cfg: TrainConfig, cells: list) -> dict[str, float]:
     """SR and TT over held-out trials (SPEC §4), with the action ``cfg.eval_action`` says (the
     mean by default), at each training cell (``actors[i]`` acts in ``cells[i]``): ``eval/…`` at
     the first, ``eval/<name>/…`` at the others (``cell_name``), and with several cells
-    ``select/SR``, ``select/TT``, their means, which choose ``best.pt``. Sampled actions draw from a private
-    stream, so the training RNG is untouched."""
+    ``select/SR``, ``select/TT``, their means, which choose ``best.pt``. Sampled actions draw from
+    a private stream, so the training RNG is untouched."""
     evaluation = {}
     prefixes = ["eval/"] + [f"eval/{cell_name(c, cells[0])}/" for c in cells[1:]]
     for actor, cell, prefix in zip(actors, cells, prefixes, strict=True):

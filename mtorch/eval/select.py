@@ -29,13 +29,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from hydra import compose, initialize_config_dir
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mtorch.config import CONF_DIR, EvalConfig, register_configs, to_typed
+from mtorch.config import EvalConfig, compose_config, error_line, to_typed
 from mtorch.eval.__main__ import reject_grid_overrides
 from mtorch.eval.evaluate import evaluate
 from mtorch.eval.stats import REFERENCE
@@ -117,8 +116,7 @@ def eval_config(overrides: list[str], method: str, checkpoint_dir: Path, frames:
         f"checkpoint_dir={checkpoint_dir}",
         f"train_seeds=[{','.join(map(str, frames))}]",
     ]
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = to_typed(compose("eval", [f"seed={HELD_OUT_SEED}", *overrides, *mine]), EvalConfig)
+    cfg = to_typed(compose_config("eval", [f"seed={HELD_OUT_SEED}", *overrides, *mine]), EvalConfig)
     if cfg.seed == EvalConfig.seed:
         raise ValueError(
             f"seed={cfg.seed} draws the test trials; choose on held-out ones (default "
@@ -167,7 +165,6 @@ def main(argv: list[str] | None = None) -> None:
     runs = [Path(a) for a in parsed if a not in overrides]
     if not runs:
         parser.error("give at least one mtorch-train run dir")
-    register_configs()
     try:
         for run in runs:
             if not run.is_dir():
@@ -175,8 +172,7 @@ def main(argv: list[str] | None = None) -> None:
             kept_actors(run), run_method(run)  # every run checked before any work
         eval_config(overrides, run_method(runs[0]), Path("."), [0])
     except (FileNotFoundError, ValueError, HydraException, OmegaConfBaseException) as error:
-        cause = f": {error.__cause__}" if error.__cause__ else ""  # Hydra's reason for a bad value
-        parser.error(" ".join(f"{error}{cause}".split()))
+        parser.error(error_line(error))
     for run in runs:
         select(run, overrides)
 
