@@ -1,0 +1,11 @@
+# @package _global_
+# ours_mix and all three of its ablations trained by the same recipe (local_mix, nocom_mix,
+# nodynamics_mix): every setting of preset=reference_mix_local, with the two ablations it lacks;
+# claim 4 (R1 and R2 over seeds, with 95% CIs) and the grids under the curriculum in one report.
+# Measured so far in docs/experiments.md ("Local trained on the curriculum").
+defaults:
+  - reference_mix_local
+  - _self_
+methods: [ours_mix, local_mix, nocom_mix, nodynamics_mix]
+eval_methods: [ours_mix, local_mix, nocom_mix, nodynamics_mix, nearest, one, nearest_one, handset,
+  eager_handset, oracle]
