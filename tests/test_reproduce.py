@@ -6,11 +6,13 @@ import dataclasses
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
 import torch
 
+from mtorch.config import CONF_DIR
 from mtorch.reproduce import ReproduceConfig, reproduce
 
 TINY_TRAIN = [
@@ -153,6 +155,19 @@ def test_bad_overrides_fail_before_any_run(tmp_path, changes, shown):
     with pytest.raises(ValueError, match=shown):
         reproduce(ReproduceConfig(**{"methods": ["ours"], "seeds": [0], **changes}), tmp_path)
     assert not (tmp_path / "train").exists()
+
+
+@pytest.mark.parametrize(
+    "preset", sorted(path.stem for path in (Path(CONF_DIR) / "preset").glob("*.yaml"))
+)
+def test_every_preset_passes_the_check_before_any_run(tmp_path, preset):
+    """A preset whose recipe, method or override a run would refuse fails here, not hours in."""
+    from mtorch.config import compose_config, to_typed
+    from mtorch.reproduce import check
+
+    cfg = to_typed(compose_config("reproduce", [f"preset={preset}"]), ReproduceConfig)
+    check(cfg, tmp_path)
+    assert cfg.methods and cfg.eval_methods
 
 
 def test_a_recipe_method_is_not_trained_by_another_recipe(tmp_path):
