@@ -54,6 +54,16 @@ def test_select_scores_every_kept_actor_and_copies_the_best(tmp_path, capsys):
     results = pd.read_csv(run / "selection" / "results.csv")
     assert set(results["seed"].dropna()) == {32, 64, 96} and set(results["action"]) >= {"sample"}
     assert "selected.pt = actor-" in capsys.readouterr().out
+    assert f"checkpoint_dir: {run / 'checkpoints'}" in (run / "selection/config.yaml").read_text()
+
+    # again with the same config: the earlier choice is kept, not evaluated again
+    scored = (run / "selection" / "results.csv").stat().st_mtime_ns
+    main([str(run), *TINY_GRIDS, "action=sample"])
+    assert "chosen before" in capsys.readouterr().out
+    assert (run / "selection" / "results.csv").stat().st_mtime_ns == scored
+    main([str(run), *TINY_GRIDS, "action=mean"])  # another config: chosen again
+    assert "selected.pt = actor-" in capsys.readouterr().out
+    assert set(pd.read_csv(run / "selection" / "results.csv")["action"]) >= {"mean"}
 
     # the chosen actor on other trials, through mtorch-eval's run_checkpoint
     from conftest import _compose_eval

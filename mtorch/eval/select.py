@@ -10,7 +10,8 @@ the study's claim 3: most cells in which the actor solves every trial and is no 
 Nearest-one (grids A and B: 13 cells, B's P = 0.5 being A's (6, 10) counted in each), then fewest
 trials lost, then the lowest mean TT difference. Per run it writes ``checkpoints/selected.pt`` (a
 copy of the chosen actor) and ``selection/``: the evaluation's tables and resolved config, and
-``selection.csv|md``, one row per kept actor, best first. Then
+``selection.csv|md``, one row per kept actor, best first. A run chosen before from the same
+kept actors with the same config keeps its choice (the trials are seeded). Then
 
     mtorch-eval methods=[<method>] checkpoint_dir=outputs/train/mappo run_checkpoint=selected
 
@@ -129,12 +130,17 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
     """Score ``run``'s kept actors on the grids' held-out trials, write ``selection/`` and
     ``checkpoints/selected.pt``; the scores (:func:`claim_cells`, ``frames`` for ``seed``)."""
     method, actors = run_method(run), kept_actors(run)
+    # the config as written: the kept actors' folder, not the temporary one evaluated from
+    written = eval_config(overrides, method, run / "checkpoints", list(actors))
+    config = OmegaConf.to_yaml(OmegaConf.structured(written))
+    previous = _previous_choice(run, config, actors)
+    if previous is not None:
+        return previous
     with tempfile.TemporaryDirectory() as tmp:  # the kept actors in mtorch-eval's layout
         (Path(tmp) / method).mkdir()
         for frames, path in actors.items():
             (Path(tmp) / method / f"seed{frames}.pt").symlink_to(path.resolve())
         cfg = eval_config(overrides, method, Path(tmp), list(actors))
-        config = OmegaConf.to_yaml(OmegaConf.structured(cfg))
         results = evaluate(cfg, run / "selection")
     atomic_write_text(run / "selection" / "config.yaml", config)
     table = claim_cells(results, method).rename(columns={"seed": "frames"})
@@ -149,6 +155,24 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
     text = caption + shown.to_markdown(index=False, disable_numparse=True) + "\n"
     atomic_write_text(run / "selection" / "selection.md", text)
     print(text, end="", flush=True)
+    return table
+
+
+def _previous_choice(run: Path, config: str, actors: dict[int, Path]) -> pd.DataFrame | None:
+    """The table of an earlier selection of the same kept actors with the same config (the
+    evaluation is seeded, so it would choose the same again), or None."""
+    folder = run / "selection"
+    paths = [folder / "config.yaml", folder / "selection.csv", run / "checkpoints" / "selected.pt"]
+    if not all(path.is_file() for path in paths) or paths[0].read_text() != config:
+        return None
+    table = pd.read_csv(paths[1])
+    if sorted(table["frames"]) != list(actors):
+        return None
+    print(
+        f"{run}: chosen before from these actors with this config, selected.pt kept "
+        f"(remove {folder} to choose again)",
+        flush=True,
+    )
     return table
 
 
