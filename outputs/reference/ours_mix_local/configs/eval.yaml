@@ -98,8 +98,22 @@ method_defs:
     observe_priorities: false
     priority_dynamics: true
     stuck_threshold: 1.0
+  nocom_mix:
+    name: nocom_mix
+    policy: learned
+    global_comm: false
+    observe_priorities: false
+    priority_dynamics: true
+    stuck_threshold: 1.0
   nodynamics:
     name: nodynamics
+    policy: learned
+    global_comm: false
+    observe_priorities: false
+    priority_dynamics: false
+    stuck_threshold: 1.0
+  nodynamics_mix:
+    name: nodynamics_mix
     policy: learned
     global_comm: false
     observe_priorities: false
@@ -184,6 +198,7 @@ seed: 0
 train_seeds:
 - 0
 - 1
+- 2
 checkpoint_dir: /work/main/outputs/runs/reproduce_mixabl/train
 run_checkpoint: selected
 device: cpu

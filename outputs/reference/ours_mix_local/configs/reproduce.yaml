@@ -4,6 +4,7 @@ methods:
 seeds:
 - 0
 - 1
+- 2
 algo: mappo
 train_overrides:
 - algo.extra_cells=[[6,10]]
@@ -28,6 +29,6 @@ eval_overrides:
 - action=sample
 - concentration_scale=30
 - env.fused_kernel=true
-jobs: 2
+jobs: 1
 select: true
 publish: outputs/reference/ours_mix_local
