@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 import torch
 
-from mtorch.config import CONF_DIR
-from mtorch.reproduce import ReproduceConfig, reproduce
+from mtorch.config import CONF_DIR, compose_config, to_typed
+from mtorch.reproduce import ReproduceConfig, check, reproduce
 
 TINY_TRAIN = [
     "env.n_robots=2",
@@ -162,9 +162,6 @@ def test_bad_overrides_fail_before_any_run(tmp_path, changes, shown):
 )
 def test_every_preset_passes_the_check_before_any_run(tmp_path, preset):
     """A preset whose recipe, method or override a run would refuse fails here, not hours in."""
-    from mtorch.config import compose_config, to_typed
-    from mtorch.reproduce import check
-
     cfg = to_typed(compose_config("reproduce", [f"preset={preset}"]), ReproduceConfig)
     check(cfg, tmp_path)
     assert cfg.methods and cfg.eval_methods

@@ -22,6 +22,7 @@ mtorch-eval's: trials, seed, action, concentration_scale, env.*, grids.*, jobs, 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 import shutil
 import sys
@@ -130,9 +131,9 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
     """Score ``run``'s kept actors on the grids' held-out trials, write ``selection/`` and
     ``checkpoints/selected.pt``; the scores (:func:`claim_cells`, ``frames`` for ``seed``)."""
     method, actors = run_method(run), kept_actors(run)
-    # the config as written: the kept actors' folder, not the temporary one evaluated from
-    written = eval_config(overrides, method, run / "checkpoints", list(actors))
-    config = OmegaConf.to_yaml(OmegaConf.structured(written))
+    # the config as written names the kept actors' folder, not the temporary one evaluated from
+    cfg = eval_config(overrides, method, run / "checkpoints", list(actors))
+    config = OmegaConf.to_yaml(OmegaConf.structured(cfg))
     previous = _previous_choice(run, config, actors)
     if previous is not None:
         return previous
@@ -140,8 +141,7 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
         (Path(tmp) / method).mkdir()
         for frames, path in actors.items():
             (Path(tmp) / method / f"seed{frames}.pt").symlink_to(path.resolve())
-        cfg = eval_config(overrides, method, Path(tmp), list(actors))
-        results = evaluate(cfg, run / "selection")
+        results = evaluate(dataclasses.replace(cfg, checkpoint_dir=tmp), run / "selection")
     atomic_write_text(run / "selection" / "config.yaml", config)
     table = claim_cells(results, method).rename(columns={"seed": "frames"})
     chosen = actors[int(table["frames"].iloc[0])]
