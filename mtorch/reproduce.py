@@ -12,6 +12,7 @@ reproduction; a run that fails does not stop the others and is listed at the end
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -77,6 +78,11 @@ class ReproduceConfig:
     training cells (``python -m mtorch.eval.select``, with ``eval_overrides`` but their ``seed``
     and ``per_trial``): the runs keep every evaluated actor (``keep_evaluated=true``), and the
     chosen ``selected.pt`` is evaluated and published in place of ``best.pt``."""
+    select_scales: list[float] = field(default_factory=list)
+    """With ``select``: Beta concentration factors each chosen actor is then scored at, on the
+    same held-out trials (the selection's ``scales=``); the best is kept with the actor, and the
+    evaluation, which then takes no ``concentration_scale`` from ``eval_overrides``, samples
+    each run's actor at its own factor (rows ``sample x<factor>``)."""
     publish: str | None = None
     """A folder to copy the results into once the report is written (``outputs/reference`` for
     the published ones): the report, each run's selected actor as ``checkpoints/<method>/
@@ -95,6 +101,10 @@ class ReproduceConfig:
             raise ValueError(f"jobs={self.jobs!r} must be >= 1")
         if not self.seeds:
             raise ValueError("seeds=[] is empty: give at least one training seed")
+        if self.select_scales and not self.select:
+            raise ValueError(f"select_scales={self.select_scales} needs select=true")
+        if not all(math.isfinite(k) and k > 0 for k in self.select_scales):
+            raise ValueError(f"select_scales={self.select_scales}: every factor must be > 0")
         check_seeds(seeds=self.seeds)
 
 
@@ -141,8 +151,14 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
         _say(f"      choosing the actors of {len(done)} runs on the grids' held-out trials")
         for method, seed in done:
             run_dir = output_dir / "train" / method / f"seed{seed}"
+            scales = [f"scales=[{','.join(f'{k:g}' for k in cfg.select_scales)}]"]
             ok, log = _run(
-                ["mtorch.eval.select", str(run_dir), *_select_overrides(cfg.eval_overrides)],
+                [
+                    "mtorch.eval.select",
+                    str(run_dir),
+                    *_select_overrides(cfg.eval_overrides),
+                    *(scales if cfg.select_scales else []),
+                ],
                 run_dir / "select.log",
             )
             if not ok:
@@ -166,7 +182,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
             f"checkpoint_dir={output_dir / 'train'}",
             f"hydra.run.dir={output_dir / 'eval'}",
             *(["run_checkpoint=selected"] if cfg.select else []),
-            *cfg.eval_overrides,
+            *_eval_overrides(cfg),
         ],
         output_dir / "eval" / "stdout.log",
     )
@@ -194,6 +210,15 @@ def _say(line: str) -> None:
 
 def _minutes(seconds: float) -> str:
     return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
+
+
+def _eval_overrides(cfg: ReproduceConfig) -> list[str]:
+    """``eval_overrides``, less ``concentration_scale`` where each run chose its own."""
+    if not cfg.select_scales:
+        return list(cfg.eval_overrides)
+    return [
+        o for o in cfg.eval_overrides if o.split("=", 1)[0].lstrip("+~") != "concentration_scale"
+    ]
 
 
 def _select_overrides(eval_overrides: list[str]) -> list[str]:

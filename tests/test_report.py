@@ -527,6 +527,13 @@ def test_summary_says_how_the_learned_rows_acted():
     assert set(agg.loc[agg["seeds"] > 0, "action"]) == {"sample x30"}
     summary = " ".join(report.summary_markdown(agg).split())
     assert "learned methods (sampled actions, Beta concentrations x30)" in summary
+    # each seed at the factor its selection chose: every factor named, 1 included
+    per_seed = results.assign(
+        action=results["seed"].map({0: "sample x5", 1: "sample", 2: "sample x5"})
+    )
+    per_seed["action"] = per_seed["action"].where(learned, "scripted")
+    summary = " ".join(report.summary_markdown(report.aggregate(per_seed)).split())
+    assert "(sampled actions, Beta concentrations x1/x5)" in summary
 
 
 def test_results_page_shows_the_stats_tables_a_report_has(results, tmp_path):

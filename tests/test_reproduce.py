@@ -109,9 +109,10 @@ def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
         methods=["ours"],
         seeds=[0],
         select=True,
+        select_scales=[1.0, 1000.0],
         train_overrides=[o for o in TINY_PPO if not o.startswith(("algo=", "progress", "threads"))],
         eval_methods=["ours", "nearest_one"],
-        eval_overrides=[*TINY_EVAL, "seed=7", "action=sample"],
+        eval_overrides=[*TINY_EVAL, "seed=7", "action=sample", "concentration_scale=30"],
         publish=str(tmp_path / "published"),
     )
     summary = reproduce(cfg, tmp_path)
@@ -119,10 +120,17 @@ def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
     run = tmp_path / "train" / "ours" / "seed0"
     assert len(list((run / "checkpoints").glob("actor-*.pt"))) == 3  # kept_evaluated
     chosen = pd.read_csv(run / "selection" / "selection.csv")["frames"][0]
-    assert set(pd.read_csv(run / "selection" / "results.csv")["action"]) == {"sample", "scripted"}
+    actions = set(pd.read_csv(run / "selection" / "results.csv")["action"])
+    assert actions == {"sample x30", "scripted"}  # the actor chosen at the evaluation's factor
     assert "seed: 1000003" in (run / "selection" / "config.yaml").read_text()  # not the test's 7
+    factor = pd.read_csv(run / "selection" / "scales.csv")["concentration_scale"][0]
     evaluated = (tmp_path / "eval" / "config.yaml").read_text()
     assert "run_checkpoint: selected" in evaluated and "seed: 7" in evaluated
+    assert "concentration_scale: null" in evaluated  # each actor at its chosen factor
+    acted = pd.read_csv(tmp_path / "eval" / "results.csv").query("method == 'ours'")["action"]
+    assert set(acted) == {"sample" if factor == 1 else "sample x1000"}
+    saved = torch.load(tmp_path / "published" / "checkpoints" / "ours" / "seed0.pt")
+    assert saved["architecture"]["concentration_scale"] == factor
     published = weights(tmp_path / "published" / "checkpoints" / "ours" / "seed0.pt")
     kept = weights(run / "checkpoints" / f"actor-{chosen}.pt")
     assert all(torch.equal(published[k], kept[k]) for k in kept)
@@ -148,6 +156,8 @@ def test_cli_rejects_a_bad_method():
         ({"train_overrides": ["algo.lrr=1"]}, "algo.lrr"),
         ({"eval_overrides": ["trials=0"]}, "eval_overrides=.*trials=0"),
         ({"seeds": [0, -1]}, r"seeds=\[0, -1\]"),
+        ({"select_scales": [3.0]}, r"select_scales=\[3.0\] needs select=true"),
+        ({"select": True, "select_scales": [0.0]}, "every factor must be > 0"),
     ],
 )
 def test_bad_overrides_fail_before_any_run(tmp_path, changes, shown):

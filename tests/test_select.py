@@ -79,10 +79,56 @@ def test_select_scores_every_kept_actor_and_copies_the_best(tmp_path, capsys):
         to_typed(_compose_eval([*overrides, "run_checkpoint=selected.pt"]), EvalConfig)
 
 
+def test_select_chooses_the_concentration_factor_and_evaluation_samples_at_it(tmp_path):
+    run = tmp_path / "ours" / "seed0"
+    train(compose_ppo(["keep_evaluated=true"]), run)
+    main([str(run), *TINY_GRIDS, "action=sample", "concentration_scale=30", "scales=[1,30,1000]"])
+    scales = pd.read_csv(run / "selection" / "scales.csv")
+    assert sorted(scales["concentration_scale"]) == [1, 30, 1000]
+    chosen = scales["concentration_scale"][0]
+    saved = torch.load(run / "checkpoints" / "selected.pt", weights_only=True)
+    assert saved["architecture"]["concentration_scale"] == chosen
+    frames = pd.read_csv(run / "selection" / "selection.csv")["frames"][0]
+    assert all(torch.equal(v, weights(run / "checkpoints" / f"actor-{frames}.pt")[k])
+               for k, v in saved["actor"].items())  # fmt: skip
+    held_out = pd.read_csv(run / "selection" / "scales" / "results.csv")
+    assert set(held_out.loc[held_out["method"] == "ours", "action"]) == {
+        "sample x1", "sample x30", "sample x1000"}  # fmt: skip
+    # at the selection's own factor, the same trials and samples: the selection's row
+    first = pd.read_csv(run / "selection" / "selection.csv").iloc[0]
+    again = scales[scales["concentration_scale"] == 30].iloc[0]
+    assert (again["cells"], again["lost"]) == (first["cells"], first["lost"])
+    assert again["mean dTT (%)"] == pytest.approx(first["mean dTT (%)"])
+
+    # mtorch-eval with no concentration_scale samples at the actor's own factor, and says so
+    saved["architecture"]["concentration_scale"] = 1000.0  # whichever was chosen
+    torch.save(saved, run / "checkpoints" / "selected.pt")
+    from conftest import _compose_eval
+
+    from mtorch.config import EvalConfig, to_typed
+
+    given = [*TINY_GRIDS, "methods=[ours]", f"checkpoint_dir={tmp_path}", "train_seeds=[0]",
+             "run_checkpoint=selected", "action=sample"]  # fmt: skip
+    own = evaluate(to_typed(_compose_eval(given), EvalConfig))
+    assert set(own["action"]) == {"sample x1000"}
+    forced = evaluate(to_typed(_compose_eval([*given, "concentration_scale=1000"]), EvalConfig))
+    pd.testing.assert_frame_equal(own.drop(columns="wall_s"), forced.drop(columns="wall_s"))
+    as_trained = evaluate(to_typed(_compose_eval([*given, "concentration_scale=1"]), EvalConfig))
+    assert not as_trained[["SR", "TT"]].equals(own[["SR", "TT"]])
+
+    # choosing the actor again puts the kept actor back, without the factor chosen since
+    main([str(run), *TINY_GRIDS, "action=sample", "concentration_scale=30"])
+    saved = torch.load(run / "checkpoints" / "selected.pt", weights_only=True)
+    assert saved["architecture"]["concentration_scale"] == 1
+
+
 @pytest.mark.parametrize(
     "extra, match",
     [
         (["seed=0"], "seed=0 draws the test trials"),
+        (["action=sample", "scales=[0,3]"], "scales=[0,3]: give a list of factors > 0"),
+        (["action=sample", "scales=[]"], "give a list of factors > 0"),
+        (["scales=[3,10]"], "add action=sample"),
         (["train_seeds=[1]"], "the selection sets train_seeds from the run"),
         (["env.n_robots=4"], "mtorch-eval takes N, M and P from the grids"),
     ],

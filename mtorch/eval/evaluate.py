@@ -510,6 +510,25 @@ def find_checkpoints(cfg: EvalConfig) -> dict[str, list[int | None]]:
     return seeds
 
 
+def action_labels(cfg: EvalConfig, seeds: dict[str, list[int | None]]) -> dict[tuple, str]:
+    """How each learned (method, training seed) of ``seeds`` acts, as its rows' ``action``:
+    ``cfg.action_label``, except that sampled actions with no ``concentration_scale`` given
+    act at each checkpoint's own factor (its training's, or the one ``python -m
+    mtorch.eval.select`` chose), named where it is not 1 (``sample x10``)."""
+    labels = {}
+    for name, found in seeds.items():
+        if cfg.method_defs[name].policy != "learned":
+            continue
+        for seed in found:
+            labels[(name, seed)] = cfg.action_label
+            if cfg.action == "sample" and cfg.concentration_scale is None:
+                path = checkpoint_path(cfg.checkpoint_dir, name, seed, cfg.run_checkpoint)
+                own = read_checkpoint(path).get("architecture", {}).get("concentration_scale", 1)
+                if own != 1:
+                    labels[(name, seed)] = f"sample x{own:g}"
+    return labels
+
+
 def evaluate(
     cfg: EvalConfig, output_dir: str | Path | None = None, seeds: dict | None = None
 ) -> pd.DataFrame:
@@ -540,17 +559,17 @@ def evaluate(
     finally:
         torch.set_num_threads(threads)
 
+    labels = action_labels(cfg, seeds)
     rows, per_trial = [], []
     for grid, spec in cfg.grids.items():
         for n, m, p in spec.cells():
             for name in cfg.methods:
-                learned = cfg.method_defs[name].policy == "learned"
                 for seed in seeds[name]:
                     cell = {
                         k: torch.from_numpy(v) for k, v in trials[(name, n, m, p, seed)].items()
                     }
                     key = {"grid": grid, "N": n, "M": m, "P": p, "method": name, "seed": seed}
-                    action = cfg.action_label if learned else SCRIPTED_ACTION
+                    action = labels.get((name, seed), SCRIPTED_ACTION)
                     outcome = {"trials": cfg.trials, **summarize(cell), "wall_s": walls[(n, m)]}
                     rows.append({**key, "action": action, **outcome})
                     if cfg.per_trial:

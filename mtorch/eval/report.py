@@ -542,10 +542,13 @@ def _action_words(agg: pd.DataFrame) -> list[str]:
     """How the learned rows of ``agg`` acted, e.g. ["sampled actions, Beta concentrations x30"]."""
     acted = agg.loc[agg["seeds"] > 0, "action"] if "action" in agg else pd.Series(["mean"])
     words = []
-    for action in dict.fromkeys(acted.astype(str)):
-        kind, _, scale = action.partition(" x")
-        word = ACTION_WORDS.get(kind, action)
-        words.append(f"{word}, Beta concentrations x{scale}" if scale else word)
+    for action in dict.fromkeys(acted.astype(str)):  # "sample x10/sample x3": seeds differ
+        parts = [part.partition(" x") for part in action.split("/")]
+        kinds = dict.fromkeys(ACTION_WORDS.get(kind, kind) for kind, _, _ in parts)
+        scales = [scale or "1" for kind, _, scale in parts if kind == "sample"]
+        word = " and ".join(kinds)
+        scaled = any(scale != "1" for scale in scales)
+        words.append(f"{word}, Beta concentrations x{'/x'.join(scales)}" if scaled else word)
     return words
 
 

@@ -11,11 +11,17 @@ Nearest-one (grids A and B: 13 cells, B's P = 0.5 being A's (6, 10) counted in e
 trials lost, then the lowest mean TT difference. Per run it writes ``checkpoints/selected.pt`` (a
 copy of the chosen actor) and ``selection/``: the evaluation's tables and resolved config, and
 ``selection.csv|md``, one row per kept actor, best first. A run chosen before from the same
-kept actors with the same config keeps its choice (the trials are seeded). Then
+kept actors with the same config keeps its choice (the trials are seeded).
+
+``scales=[3,5,10,20,30]`` then chooses, the same way on the same trials, the Beta concentration
+factor the chosen actor samples with (``action=sample``): ``selected.pt`` keeps it as its own,
+which mtorch-eval acts with when no ``concentration_scale`` is given (its rows say ``sample
+x<factor>``), and ``selection/scales.csv|md`` holds the scores, one row per factor. Then
 
     mtorch-eval methods=[<method>] checkpoint_dir=outputs/train/mappo run_checkpoint=selected
 
-scores the chosen actors on the test trials. Every OVERRIDE (``key=value``) is one of
+scores the chosen actors on the test trials (with ``action=sample`` and no
+``concentration_scale``: each at its chosen factor). Every other OVERRIDE (``key=value``) is one of
 mtorch-eval's: trials, seed, action, concentration_scale, env.*, grids.*, jobs, threads.
 """
 
@@ -31,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
@@ -40,7 +47,9 @@ from mtorch.config import EvalConfig, compose_config, error_line, to_typed
 from mtorch.eval.__main__ import reject_grid_overrides
 from mtorch.eval.evaluate import evaluate
 from mtorch.eval.stats import REFERENCE
+from mtorch.eval.tables import write_results
 from mtorch.io import atomic_write, atomic_write_text
+from mtorch.modules import read_checkpoint
 
 HELD_OUT_SEED = 1_000_003
 """The trial seed of mtorch-train's held-out evaluations, and of the selection by default."""
@@ -77,7 +86,12 @@ def claim_cells(results: pd.DataFrame, method: str, reference: str = REFERENCE) 
                 "mean dTT (%)": float(dtt.mean()),
             }
         )
-    table = pd.DataFrame(table, columns=["seed", "cells", "of", "lost", "mean dTT (%)"])
+    return best_first(pd.DataFrame(table, columns=["seed", "cells", "of", "lost", "mean dTT (%)"]))
+
+
+def best_first(table: pd.DataFrame) -> pd.DataFrame:
+    """Rows of :func:`claim_cells`' columns, most cells first, then fewest lost, then lowest
+    mean TT difference."""
     order = table.assign(minus=-table["cells"]).sort_values(["minus", "lost", "mean dTT (%)"])
     return table.loc[order.index].reset_index(drop=True)
 
@@ -135,7 +149,9 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
     cfg = eval_config(overrides, method, run / "checkpoints", list(actors))
     config = OmegaConf.to_yaml(OmegaConf.structured(cfg))
     previous = _previous_choice(run, config, actors)
-    if previous is not None:
+    if previous is not None:  # copied again: a factor chosen since (scales) is not kept
+        chosen = actors[int(previous["frames"].iloc[0])]
+        atomic_write(run / "checkpoints" / "selected.pt", lambda tmp: shutil.copyfile(chosen, tmp))
         return previous
     with tempfile.TemporaryDirectory() as tmp:  # the kept actors in mtorch-eval's layout
         (Path(tmp) / method).mkdir()
@@ -156,6 +172,63 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
     atomic_write_text(run / "selection" / "selection.md", text)
     print(text, end="", flush=True)
     return table
+
+
+def choose_scale(run: Path, overrides: list[str], scales: list[float]) -> pd.DataFrame:
+    """Score the actor chosen for ``run`` sampling at each Beta concentration factor of
+    ``scales``, on the selection's held-out trials and with its stream of samples (a factor in
+    the selection repeats its row), keep the best (:func:`claim_cells`' order) as the actor's
+    own factor in ``selected.pt``, write ``selection/scales.csv|md`` and the evaluation's tables
+    into ``selection/scales/``; the scores (``concentration_scale`` for ``seed``)."""
+    method, selected = run_method(run), run / "checkpoints" / "selected.pt"
+    frames = int(pd.read_csv(run / "selection" / "selection.csv")["frames"].iloc[0])
+    unscaled = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") != "concentration_scale"]
+    scores, tables = [], []
+    with tempfile.TemporaryDirectory() as tmp:  # the chosen actor in mtorch-eval's layout
+        (Path(tmp) / method).mkdir()
+        (Path(tmp) / method / f"seed{frames}.pt").symlink_to(selected.resolve())
+        for scale in scales:
+            cfg = eval_config([*unscaled, f"concentration_scale={scale:g}"], method, tmp, [frames])
+            results = evaluate(cfg)
+            scores.append(claim_cells(results, method).assign(seed=float(scale)))
+            tables.append(results if not tables else results[results["method"] == method])
+    table = best_first(pd.concat(scores, ignore_index=True))
+    table = table.rename(columns={"seed": "concentration_scale"})
+    write_results(pd.concat(tables, ignore_index=True), run / "selection" / "scales")
+    chosen = float(table["concentration_scale"].iloc[0])
+    saved = read_checkpoint(selected)
+    saved["architecture"] = {**saved.get("architecture", {}), "concentration_scale": chosen}
+    atomic_write(selected, lambda tmp: torch.save(saved, tmp))
+    atomic_write(run / "selection" / "scales.csv", lambda tmp: table.to_csv(tmp, index=False))
+    caption = (
+        f"{run}: the chosen actor ({frames} frames) sampling at each concentration factor on "
+        f"held-out trials (seed {cfg.seed}, {cfg.trials} per cell) against {REFERENCE}; "
+        f"selected.pt samples at x{chosen:g}\n\n"
+    )
+    shown = table.assign(**{"mean dTT (%)": table["mean dTT (%)"].map("{:+.1f}".format)})
+    text = caption + shown.to_markdown(index=False, disable_numparse=True) + "\n"
+    atomic_write_text(run / "selection" / "scales.md", text)
+    print(text, end="", flush=True)
+    return table
+
+
+def parse_scales(overrides: list[str]) -> tuple[list[float], list[str]]:
+    """The factors of a ``scales=[...]`` override (empty without one) and the other overrides;
+    a ValueError naming a bad list before any work."""
+    scales, rest = [], []
+    for override in OverridesParser.create().parse_overrides(overrides):
+        if override.get_key_element() != "scales":
+            rest.append(override.input_line)
+            continue
+        value = override.value()
+        values = value if isinstance(value, list) else [value]
+        try:
+            scales = [float(v) for v in values]
+        except (TypeError, ValueError):
+            scales = []
+        if not scales or not all(np.isfinite(v) and v > 0 for v in scales):
+            raise ValueError(f"{override.input_line}: give a list of factors > 0, e.g. [3,10,30]")
+    return scales, rest
 
 
 def _previous_choice(run: Path, config: str, actors: dict[int, Path]) -> pd.DataFrame | None:
@@ -190,15 +263,22 @@ def main(argv: list[str] | None = None) -> None:
     if not runs:
         parser.error("give at least one mtorch-train run dir")
     try:
+        scales, overrides = parse_scales(overrides)
         for run in runs:
             if not run.is_dir():
                 raise FileNotFoundError(f"{run}: no such run dir")
             kept_actors(run), run_method(run)  # every run checked before any work
-        eval_config(overrides, run_method(runs[0]), Path("."), [0])
+        cfg = eval_config(overrides, run_method(runs[0]), Path("."), [0])
+        if scales and cfg.action != "sample":
+            raise ValueError(
+                f"scales={scales} chooses how sampled actions sample: add action=sample"
+            )
     except (FileNotFoundError, ValueError, HydraException, OmegaConfBaseException) as error:
         parser.error(error_line(error))
     for run in runs:
         select(run, overrides)
+        if scales:
+            choose_scale(run, overrides, scales)
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ template: |-
 
   == Keys ==
     methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, select,
-    publish
+    select_scales (with select: the concentration factors each chosen actor is scored at on
+    the held-out trials; it samples at the best in the evaluation), publish
 
   ${hydra.help.footer}
