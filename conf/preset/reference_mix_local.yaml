@@ -5,8 +5,8 @@
 # actions at Beta concentrations x30, every evaluated actor kept and the one scored chosen on
 # held-out trials of every grid cell), then both on the test trials of grids A and B with the
 # scripted baselines, in one report with both methods' training curves.
-# Measured in docs/experiments.md ("Local trained on the curriculum", seeds 0 and 1); published
-# in outputs/reference/ours_mix_local/ with seeds=[0,1].
+# Measured in docs/experiments.md ("Local trained on the curriculum", 3 seeds); published
+# in outputs/reference/ours_mix_local/.
 algo: mappo
 methods: [ours_mix, local_mix]
 seeds: [0, 1, 2]
