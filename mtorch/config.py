@@ -182,7 +182,8 @@ class EvalConfig:
     this factor (> 0) instead of its checkpoint's own (1 unless trained with
     ``algo.concentration_scale``): the same mean action, samples about that many times less
     spread, between ``sample`` (1) and ``mean`` (the limit). Rows name it in ``action``
-    (``sample x30``). None: as trained."""
+    (``sample x30``). None: each checkpoint's own (its training's, or the one ``python -m
+    mtorch.eval.select ... scales=[...]`` chose), named in its rows where it is not 1."""
     allow_method_mismatch: bool = False
     """Evaluate a checkpoint even when the method it was trained as (its stored variant flags)
     is not the method it is evaluated as."""
