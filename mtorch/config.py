@@ -657,6 +657,11 @@ def usage_errors(prog: str) -> Iterator[None]:
         raise SystemExit(2) from None
 
 
+def without_keys(overrides: list[str], *keys: str) -> list[str]:
+    """``overrides`` (``key=value``, ``+key=...``, ``~key``) less those of ``keys``."""
+    return [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in keys]
+
+
 def compose_config(name: str, overrides: list[str]) -> DictConfig:
     """``conf/<name>.yaml`` composed with ``overrides``, inside a running Hydra app or outside
     any (the schemas registered, :func:`register_configs`)."""

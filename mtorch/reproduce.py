@@ -26,7 +26,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from mtorch.config import CONF_DIR, check_seeds, to_typed, usage_errors
+from mtorch.config import CONF_DIR, check_seeds, to_typed, usage_errors, without_keys
 from mtorch.io import atomic_write, atomic_write_text, removed_if_left_empty
 
 LEARNED = ["ours", "local", "nocom", "nodynamics"]
@@ -216,17 +216,13 @@ def _eval_overrides(cfg: ReproduceConfig) -> list[str]:
     """``eval_overrides``, less ``concentration_scale`` where each run chose its own."""
     if not cfg.select_scales:
         return list(cfg.eval_overrides)
-    return [
-        o for o in cfg.eval_overrides if o.split("=", 1)[0].lstrip("+~") != "concentration_scale"
-    ]
+    return without_keys(cfg.eval_overrides, "concentration_scale")
 
 
 def _select_overrides(eval_overrides: list[str]) -> list[str]:
     """The evaluation's overrides that the selection shares: not its trials' seed (the test
     trials) nor ``per_trial``."""
-    return [
-        o for o in eval_overrides if o.split("=", 1)[0].lstrip("+~") not in ("seed", "per_trial")
-    ]
+    return without_keys(eval_overrides, "seed", "per_trial")
 
 
 def publish(

@@ -43,7 +43,7 @@ from hydra.errors import HydraException
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mtorch.config import EvalConfig, compose_config, error_line, to_typed
+from mtorch.config import EvalConfig, compose_config, error_line, to_typed, without_keys
 from mtorch.eval.__main__ import reject_grid_overrides
 from mtorch.eval.evaluate import evaluate
 from mtorch.eval.stats import REFERENCE
@@ -162,15 +162,11 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
     table = claim_cells(results, method).rename(columns={"seed": "frames"})
     chosen = actors[int(table["frames"].iloc[0])]
     atomic_write(run / "checkpoints" / "selected.pt", lambda tmp: shutil.copyfile(chosen, tmp))
-    atomic_write(run / "selection" / "selection.csv", lambda tmp: table.to_csv(tmp, index=False))
     caption = (
         f"{run}: {method}'s kept actors on held-out trials (seed {cfg.seed}, {cfg.trials} per "
-        f"cell, {cfg.action_label}) against {REFERENCE}; selected.pt = {chosen.name}\n\n"
+        f"cell, {cfg.action_label}) against {REFERENCE}; selected.pt = {chosen.name}"
     )
-    shown = table.assign(**{"mean dTT (%)": table["mean dTT (%)"].map("{:+.1f}".format)})
-    text = caption + shown.to_markdown(index=False, disable_numparse=True) + "\n"
-    atomic_write_text(run / "selection" / "selection.md", text)
-    print(text, end="", flush=True)
+    _write_table(run / "selection" / "selection", table, caption)
     return table
 
 
@@ -182,7 +178,7 @@ def choose_scale(run: Path, overrides: list[str], scales: list[float]) -> pd.Dat
     into ``selection/scales/``; the scores (``concentration_scale`` for ``seed``)."""
     method, selected = run_method(run), run / "checkpoints" / "selected.pt"
     frames = int(pd.read_csv(run / "selection" / "selection.csv")["frames"].iloc[0])
-    unscaled = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") != "concentration_scale"]
+    unscaled = without_keys(overrides, "concentration_scale")
     scores, tables = [], []
     with tempfile.TemporaryDirectory() as tmp:  # the chosen actor in mtorch-eval's layout
         (Path(tmp) / method).mkdir()
@@ -199,17 +195,23 @@ def choose_scale(run: Path, overrides: list[str], scales: list[float]) -> pd.Dat
     saved = read_checkpoint(selected)
     saved["architecture"] = {**saved.get("architecture", {}), "concentration_scale": chosen}
     atomic_write(selected, lambda tmp: torch.save(saved, tmp))
-    atomic_write(run / "selection" / "scales.csv", lambda tmp: table.to_csv(tmp, index=False))
     caption = (
         f"{run}: the chosen actor ({frames} frames) sampling at each concentration factor on "
         f"held-out trials (seed {cfg.seed}, {cfg.trials} per cell) against {REFERENCE}; "
-        f"selected.pt samples at x{chosen:g}\n\n"
+        f"selected.pt samples at x{chosen:g}"
     )
-    shown = table.assign(**{"mean dTT (%)": table["mean dTT (%)"].map("{:+.1f}".format)})
-    text = caption + shown.to_markdown(index=False, disable_numparse=True) + "\n"
-    atomic_write_text(run / "selection" / "scales.md", text)
-    print(text, end="", flush=True)
+    _write_table(run / "selection" / "scales", table, caption)
     return table
+
+
+def _write_table(stem: Path, table: pd.DataFrame, caption: str) -> None:
+    """``table`` (:func:`claim_cells`' columns) as ``<stem>.csv`` and, under ``caption``, as
+    ``<stem>.md``, which is also printed."""
+    atomic_write(stem.with_suffix(".csv"), lambda tmp: table.to_csv(tmp, index=False))
+    shown = table.assign(**{"mean dTT (%)": table["mean dTT (%)"].map("{:+.1f}".format)})
+    text = f"{caption}\n\n{shown.to_markdown(index=False, disable_numparse=True)}\n"
+    atomic_write_text(stem.with_suffix(".md"), text)
+    print(text, end="", flush=True)
 
 
 def parse_scales(overrides: list[str]) -> tuple[list[float], list[str]]:
