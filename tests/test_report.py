@@ -693,6 +693,36 @@ def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
         training.main([str(tmp_path / "runs"), "--seeds", "1", "2"])
 
 
+def test_training_cli_pools_published_curves_with_new_runs(tmp_path, capsys):
+    """Runs whose folders are gone count through a published folder's training_curves.csv,
+    beside folders of new runs; one run in two sources is refused; rows follow claim 4's order
+    by the name before a suffix (``ours_mix`` before ``local_mix`` before ``nocom_mix``)."""
+    from mtorch.eval import training
+
+    def run(root, method, seed, r1):
+        scalars = root / method / f"seed{seed}" / "train" / "scalars" / "train"
+        scalars.mkdir(parents=True)
+        for metric, value in (("R1", r1), ("R2", 4 * r1)):
+            (scalars / f"{metric}.csv").write_text(f"1000,{value}\n2000,{value}\n")
+
+    for seed in (0, 1):
+        run(tmp_path / "old", "ours_mix", seed, 5.0 + seed)
+        run(tmp_path / "old", "local_mix", seed, 4.0)
+    training.main([str(tmp_path / "old"), "--out", str(tmp_path / "published")])
+    run(tmp_path / "new", "nocom_mix", 0, 3.0)
+    capsys.readouterr()
+    training.main([str(tmp_path / "new"), str(tmp_path / "published")])
+    out = capsys.readouterr().out
+    claim = out.split("\n\n")[1]
+    assert claim.index("ours_mix") < claim.index("local_mix") < claim.index("nocom_mix")
+    assert "5.50 ±" in claim and "3.00" in claim
+    run(tmp_path / "new", "ours_mix", 1, 9.0)
+    with pytest.raises(SystemExit, match="ours_mix seed 1 is in both"):
+        training.main([str(tmp_path / "new"), str(tmp_path / "published")])
+    with pytest.raises(SystemExit, match="no such folder: .*absent"):
+        training.main([str(tmp_path / "absent")])
+
+
 def test_report_of_any_results_folder_leaves_the_docs_alone(tmp_path, capsys):
     """``python -m mtorch.eval.report DIR --folder-only``: DIR's own tables and pages from its
     results.csv (and training_curves.csv), nothing written outside it."""

@@ -169,14 +169,20 @@ def final_returns(curves: pd.DataFrame, tail: float = 0.1) -> pd.DataFrame:
     summary = per_seed.groupby("method")[["R1", "R2"]].agg(stats)
     summary.columns = [f"{metric}_{stat}" for metric, stat in summary.columns]
     summary = summary.rename(columns={"R1_count": "seeds"}).drop(columns="R2_count")
-    order = [m for m in CLAIM_ORDER if m in summary.index]
-    summary = summary.loc[order + [m for m in summary.index if m not in order]]
+    summary = summary.loc[sorted(summary.index, key=claim_rank)]
     columns = ["R1_mean", "R1_std", "R1_ci", "R2_mean", "R2_std", "R2_ci", "seeds"]
     return summary[columns].reset_index()
 
 
 CLAIM_ORDER = ("ours", "local", "nocom", "nodynamics")
 """The learned methods in the order of the study's training claim (R1, R2 decreasing)."""
+
+
+def claim_rank(method: str) -> tuple[int, str]:
+    """Sort key: a method's place in :data:`CLAIM_ORDER` by the name before any ``_`` suffix
+    (``local_mix`` is Local trained on the curriculum), other methods after, by name."""
+    base = method.split("_")[0]
+    return (CLAIM_ORDER.index(base) if base in CLAIM_ORDER else len(CLAIM_ORDER), method)
 
 
 def convergence(
@@ -232,7 +238,32 @@ def convergence(
                 "verdict": verdict,
             }
         )
-    return pd.DataFrame(rows)
+    return pd.DataFrame(sorted(rows, key=lambda row: claim_rank(row["method"])))
+
+
+def gather_curves(sources: list[Path]) -> pd.DataFrame:
+    """The curves of every source, tidy as :func:`read_curves`: a folder of runs, or a published
+    folder (``publish=``) whose ``training_curves.csv`` keeps the curves of runs whose folders
+    are gone. A method and seed found in two sources is refused, naming both."""
+    parts: dict[Path, pd.DataFrame] = {}
+    for source in sources:
+        published = source / "training_curves.csv"
+        if published.is_file():
+            parts[source] = pd.read_csv(published)
+        elif source.is_dir():
+            parts[source] = read_curves(source, phases=False)
+        else:
+            raise FileNotFoundError(f"no such folder: {source}")
+    seen: dict[tuple[str, int], Path] = {}
+    for source, curves in parts.items():
+        for method, seed in curves[["method", "seed"]].drop_duplicates().itertuples(index=False):
+            if (method, seed) in seen:
+                raise ValueError(
+                    f"{method} seed {seed} is in both {seen[(method, seed)]} and {source}: "
+                    "give each run once"
+                )
+            seen[(method, seed)] = source
+    return pd.concat(parts.values(), ignore_index=True)
 
 
 def parser():
@@ -240,11 +271,18 @@ def parser():
 
     parser = argparse.ArgumentParser(
         prog="python -m mtorch.eval.training",
-        description="Claim 4 and convergence of a folder of training runs (<method>/seed<k>, "
-        "for example continued runs): each seed's final R1 and R2, their mean and 95% CI over "
-        "seeds, and whether each method's held-out SR/TT is flat over the last 30% of frames.",
+        description="Claim 4 and convergence of training runs (folders of <method>/seed<k>, "
+        "for example continued runs, and published folders): each seed's final R1 and R2, "
+        "their mean and 95% CI over seeds, and whether each method's held-out SR/TT is flat "
+        "over the last 30% of frames.",
     )
-    parser.add_argument("runs", type=Path, help="folder holding <method>/seed<k> run folders")
+    parser.add_argument(
+        "runs",
+        type=Path,
+        nargs="+",
+        help="folders holding <method>/seed<k> run folders, or published folders (their "
+        "training_curves.csv): the runs of all of them together, each method and seed once",
+    )
     parser.add_argument(
         "--out",
         type=Path,
@@ -263,11 +301,9 @@ def parser():
 
 def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
-    if not args.runs.is_dir():
-        raise SystemExit(f"python -m mtorch.eval.training: no such folder: {args.runs}")
     try:
-        curves = read_curves(args.runs, phases=False)
-    except FileNotFoundError as error:
+        curves = gather_curves(args.runs)
+    except (FileNotFoundError, ValueError) as error:
         raise SystemExit(f"python -m mtorch.eval.training: {error}") from None
     if args.seeds is not None:
         missing = sorted(set(args.seeds) - set(curves["seed"]))
