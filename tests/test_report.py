@@ -574,7 +574,25 @@ def test_claim_1_short_line_names_where_local_keeps_its_sr():
 
 def test_claims_take_ours_es_when_there_is_no_ours(agg):
     renamed = agg.assign(method=agg["method"].replace({"ours": "ours_es"}))
-    assert report.claims(renamed) == report.claims(agg)
+    assert report.claims(renamed) == ["Here `ours_es` stands for Ours.", "", *report.claims(agg)]
+
+
+def test_claims_take_one_recipe_of_every_learned_method_and_say_so(agg):
+    """With none of the study's learned methods, ``<method>_mix`` (all four trained by one other
+    recipe) stands in for each, in the grids' claims and in claim 4, and the page says so; two
+    recipes of Ours leave the claims on Ours unmeasured rather than mixing them."""
+    learned = ("ours", "local", "nocom", "nodynamics")
+    mixed = agg.assign(method=agg["method"].replace({m: f"{m}_mix" for m in learned}))
+    returns = _returns(0.1)
+    mixed_returns = returns.assign(method=returns["method"] + "_mix")
+    full = report.claims(mixed, mixed_returns)
+    assert full[0].startswith("Here `ours_mix` stands for Ours, `local_mix` for Local,")
+    assert full[full.index("") + 1 :] == report.claims(agg, returns)
+    assert report.claims(mixed, mixed_returns, short=True) == report.claims(
+        agg, returns, short=True
+    )
+    two = pd.concat([mixed, mixed[mixed.method == "ours_mix"].assign(method="ours_big")])
+    assert "Ours keep SR = 1.* Not measured" in " ".join(report.claims(two))
 
 
 def _returns(spread: float) -> pd.DataFrame:

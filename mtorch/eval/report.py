@@ -642,6 +642,24 @@ SHORT_CLAIMS = {
 """The same claims in the few words of the README's one-line verdicts."""
 
 
+LEARNED_NAMES = {"ours": "Ours", "local": "Local", "nocom": "No-com", "nodynamics": "No-dynamics"}
+"""The study's learned methods and the names its claims give them."""
+
+
+def stand_ins(methods: set[str]) -> dict[str, str]:
+    """``{variant: study method}`` for the claims where the study's learned methods are absent:
+    ``ours_es`` for ``ours`` (the same policy by imitation + ES) where ``ours`` is absent;
+    and where none of the four is present, the variants of one recipe suffix
+    (``ours_mix``, ``local_mix``, ...: the same structures trained by another recipe)."""
+    if any(m in methods for m in LEARNED_NAMES):
+        return {"ours_es": "ours"} if "ours" not in methods and "ours_es" in methods else {}
+    suffixes = {m.removeprefix("ours_") for m in methods if m.startswith("ours_")}
+    if len(suffixes) != 1:
+        return {"ours_es": "ours"} if "ours_es" in methods else {}
+    (suffix,) = suffixes
+    return {f"{m}_{suffix}": m for m in LEARNED_NAMES if f"{m}_{suffix}" in methods}
+
+
 def claims(
     agg: pd.DataFrame, returns: pd.DataFrame | None = None, short: bool = False
 ) -> list[str]:
@@ -656,11 +674,14 @@ def claims(
     when one half holds); 2 counts the cells where One's TT is the longest; 3 counts the cells
     where Ours has SR = 1 and the lowest TT among the study's methods with SR = 1 (confirmed
     from 80% of the cells, partly from 50%); 4 compares the final R1 and R2 means; 5 compares
-    t_a at (6, 10, 0.5). Without ``ours`` in the results, ``ours_es`` (the same policy trained
-    by imitation + ES) stands in for it."""
-    if "ours" not in set(agg["method"]) and "ours_es" in set(agg["method"]):
-        # the structured policy trained by imitation + ES stands in for the study's Ours
-        agg = agg.assign(method=agg["method"].replace({"ours_es": "ours"}))
+    t_a at (6, 10, 0.5). Where the study's learned methods are absent, variants of them stand
+    in (:func:`stand_ins`), and the full claims say which."""
+    methods = set(agg["method"]) | (set(returns["method"]) if returns is not None else set())
+    standing = stand_ins(methods)
+    if standing:
+        agg = agg.assign(method=agg["method"].replace(standing))
+        if returns is not None:
+            returns = returns.assign(method=returns["method"].replace(standing))
     # the study's grids only: grid C (large teams) is ours, beyond the study
     cells = _cells_of(agg[agg["method"].isin(STUDY_METHODS) & agg["grid"].isin(["A", "B"])])
     key = ["N", "M", "P"]
@@ -811,6 +832,10 @@ def claims(
         )
 
     out: list[str] = []
+    if standing and not short:
+        named = ", ".join(f"`{variant}` for {LEARNED_NAMES[m]}" for variant, m in standing.items())
+        named = named.replace(" for ", " stands for ", 1)
+        out += [*textwrap.wrap(f"Here {named}.", width=100, break_on_hyphens=False), ""]
     for number, claim in (SHORT_CLAIMS if short else CLAIMS).items():
         if number not in found:
             text = f"*{claim}.* Not measured here: the methods it compares are not evaluated."
