@@ -579,7 +579,7 @@ def test_claims_take_ours_es_when_there_is_no_ours(agg):
 
 def test_claims_take_one_recipe_of_every_learned_method_and_say_so(agg):
     """With none of the study's learned methods, ``<method>_mix`` (all four trained by one other
-    recipe) stands in for each, in the grids' claims and in claim 4, and the page says so; two
+    recipe) stands in for each, in the grids' claims and in claim 4, and both wordings say so; two
     recipes of Ours leave the claims on Ours unmeasured rather than mixing them."""
     learned = ("ours", "local", "nocom", "nodynamics")
     mixed = agg.assign(method=agg["method"].replace({m: f"{m}_mix" for m in learned}))
@@ -588,9 +588,8 @@ def test_claims_take_one_recipe_of_every_learned_method_and_say_so(agg):
     full = report.claims(mixed, mixed_returns)
     assert full[0].startswith("Here `ours_mix` stands for Ours, `local_mix` for Local,")
     assert full[full.index("") + 1 :] == report.claims(agg, returns)
-    assert report.claims(mixed, mixed_returns, short=True) == report.claims(
-        agg, returns, short=True
-    )
+    short = report.claims(mixed, mixed_returns, short=True)
+    assert short[short.index("") + 1 :] == report.claims(agg, returns, short=True)
     two = pd.concat([mixed, mixed[mixed.method == "ours_mix"].assign(method="ours_big")])
     assert "Ours keep SR = 1.* Not measured" in " ".join(report.claims(two))
 

@@ -675,7 +675,7 @@ def claims(
     where Ours has SR = 1 and the lowest TT among the study's methods with SR = 1 (confirmed
     from 80% of the cells, partly from 50%); 4 compares the final R1 and R2 means; 5 compares
     t_a at (6, 10, 0.5). Where the study's learned methods are absent, variants of them stand
-    in (:func:`stand_ins`), and the full claims say which."""
+    in (:func:`stand_ins`), and the claims say which."""
     methods = set(agg["method"]) | (set(returns["method"]) if returns is not None else set())
     standing = stand_ins(methods)
     if standing:
@@ -832,7 +832,7 @@ def claims(
         )
 
     out: list[str] = []
-    if standing and not short:
+    if standing:
         named = ", ".join(f"`{variant}` for {LEARNED_NAMES[m]}" for variant, m in standing.items())
         named = named.replace(" for ", " stands for ", 1)
         out += [*textwrap.wrap(f"Here {named}.", width=100, break_on_hyphens=False), ""]
