@@ -263,7 +263,9 @@ def gather_curves(sources: list[Path]) -> pd.DataFrame:
                     "give each run once"
                 )
             seen[(method, seed)] = source
-    return pd.concat(parts.values(), ignore_index=True)
+    curves = pd.concat(parts.values(), ignore_index=True)
+    # runs in the order one folder of them gives (read_curves: by method, then seed)
+    return curves.sort_values(["method", "seed"], kind="stable", ignore_index=True)
 
 
 def parser():
