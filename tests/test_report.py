@@ -559,6 +559,14 @@ def test_a_folders_report_names_the_folder_and_how_the_learned_rows_acted(result
     assert f"python -m mtorch.eval.report {folder.resolve()} --folder-only" in page
     mean = report.write_report(results, tmp_path / "mean")["report.md"].read_text()
     assert "scored on their mean action" in mean and "sampled" not in mean.split("\n\n")[2]
+    # methods at their own factors and with fewer seeds: every factor once, the seeds per method
+    factor = sampled["method"].map({"local": "sample x3"}).fillna("sample x5")
+    mixed = sampled.assign(action=factor.where(learned, "mean"))
+    mixed = mixed[(mixed.method != "local") | (mixed.seed == 1)]
+    page = report.write_report(mixed, tmp_path / "mixed")["report.md"].read_text()
+    intro = " ".join(page.split("\n\n")[2].split())
+    assert "trained with 2 seeds (local: 1), scored on their sampled actions, Beta " in intro
+    assert "Beta concentrations x3/x5)" in intro
 
 
 def test_claim_1_short_line_names_where_local_keeps_its_sr():

@@ -538,17 +538,31 @@ ACTION_WORDS = {"mean": "mean action", "sample": "sampled actions"}
 """How the summary names the ``action`` of the learned rows."""
 
 
-def _action_words(agg: pd.DataFrame) -> list[str]:
-    """How the learned rows of ``agg`` acted, e.g. ["sampled actions, Beta concentrations x30"]."""
+def _action_words(agg: pd.DataFrame) -> str:
+    """How the learned rows of ``agg`` acted, e.g. "sampled actions, Beta concentrations x30";
+    seeds and methods at different factors name every factor once ("... x3/x5")."""
     acted = agg.loc[agg["seeds"] > 0, "action"] if "action" in agg else pd.Series(["mean"])
-    words = []
-    for action in dict.fromkeys(acted.astype(str)):  # "sample x10/sample x3": seeds differ
-        parts = [part.partition(" x") for part in action.split("/")]
-        kinds = dict.fromkeys(ACTION_WORDS.get(kind, kind) for kind, _, _ in parts)
-        scales = [scale or "1" for kind, _, scale in parts if kind == "sample"]
-        word = " and ".join(kinds)
-        scaled = any(scale != "1" for scale in scales)
-        words.append(f"{word}, Beta concentrations x{'/x'.join(scales)}" if scaled else word)
+    # a label per row; "sample x10/sample x3" where the seeds of one method differ
+    parts = [part.partition(" x") for label in acted.astype(str) for part in label.split("/")]
+    kinds = dict.fromkeys(ACTION_WORDS.get(kind, kind) for kind, _, _ in parts)
+    scales = sorted({float(scale or 1) for kind, _, scale in parts if kind == "sample"})
+    word = " and ".join(kinds)
+    if any(scale != 1 for scale in scales):
+        word += ", Beta concentrations x" + "/x".join(f"{scale:g}" for scale in scales)
+    return word
+
+
+def _seed_words(agg: pd.DataFrame) -> str:
+    """ "3 seeds" — or, where methods have fewer, "3 seeds (nocom_mix, nodynamics_mix: 1)"."""
+    per_method = agg[agg["seeds"] > 0].groupby("method", sort=False)["seeds"].max()
+    most = int(per_method.max()) if len(per_method) else 0
+    fewer: dict[int, list[str]] = {}
+    for method, seeds in per_method[per_method < most].items():
+        fewer.setdefault(int(seeds), []).append(str(method))
+    words = f"{most} seed{'s' if most != 1 else ''}"
+    if fewer:
+        groups = ["{}: {}".format(", ".join(names), n) for n, names in fewer.items()]
+        words += f" ({'; '.join(groups)})"
     return words
 
 
@@ -566,7 +580,7 @@ def _seed_note(agg: pd.DataFrame) -> str:
         f"{', '.join(names)}: {n} training seed{'s' if n > 1 else ''}"
         for n, names in groups.items()
     ]
-    return f"; learned methods ({'; '.join(words)}) averaged over " + "; ".join(parts) + "."
+    return f"; learned methods ({words}) averaged over " + "; ".join(parts) + "."
 
 
 def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> str:
@@ -866,8 +880,8 @@ def results_page(
     :data:`FIGURES` if None). It names its results' folder ``source`` (linked as ``link``), the
     ``command`` that regenerates it and how the learned rows acted."""
     tables = study_tables(agg)
-    trials, seeds = int(agg["trials"].max()), int(agg["seeds"].max())
-    acted = " and ".join(_action_words(agg))
+    trials = int(agg["trials"].max())
+    acted = _action_words(agg)
     acted = f", scored on their {acted}" if acted else ""
     lines = [
         "# Results",
@@ -877,7 +891,7 @@ def results_page(
         (
             f"Every number on this page is computed from the results in [`{source}/`]({link}) "
             f"({trials} trials per cell, the same trials for every method; learned methods "
-            f"trained with {seeds} seed{'s' if seeds != 1 else ''}{acted}). Learned "
+            f"trained with {_seed_words(agg)}{acted}). Learned "
             "methods: mean ± 95% Student t confidence interval over the training seeds. Scripted "
             "methods are deterministic given the trial seeds (One's random draws are seeded). "
             "The same tables as CSV and LaTeX (`tables.tex` compiles on its own) are in that "
