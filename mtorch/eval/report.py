@@ -23,7 +23,7 @@ import pandas as pd
 from mtorch.eval import figures, stats
 from mtorch.eval.stats import ci_halfwidth, t_quantile  # noqa: F401 (re-exported)
 from mtorch.eval.tables import DECIMALS, write_results
-from mtorch.eval.training import PHASE_COLUMNS, convergence, final_returns
+from mtorch.eval.training import CLAIM_ORDER, PHASE_COLUMNS, convergence, final_returns
 from mtorch.io import atomic_write, atomic_write_text
 
 CELL = ["grid", "N", "M", "P"]
@@ -552,35 +552,35 @@ def _action_words(agg: pd.DataFrame) -> str:
     return word
 
 
+def _methods_by_seeds(agg: pd.DataFrame) -> dict[int, list[str]]:
+    """The learned methods of ``agg`` grouped by their number of training seeds, in order."""
+    learned = agg[agg["seeds"] > 0].groupby("method", sort=False)["seeds"].max()
+    groups: dict[int, list[str]] = {}
+    for method, seeds in learned.items():
+        groups.setdefault(int(seeds), []).append(str(method))
+    return groups
+
+
 def _seed_words(agg: pd.DataFrame) -> str:
     """ "3 seeds" — or, where methods have fewer, "3 seeds (nocom_mix, nodynamics_mix: 1)"."""
-    per_method = agg[agg["seeds"] > 0].groupby("method", sort=False)["seeds"].max()
-    most = int(per_method.max()) if len(per_method) else 0
-    fewer: dict[int, list[str]] = {}
-    for method, seeds in per_method[per_method < most].items():
-        fewer.setdefault(int(seeds), []).append(str(method))
+    groups = _methods_by_seeds(agg)
+    most = max(groups, default=0)
+    fewer = ["{}: {}".format(", ".join(names), n) for n, names in groups.items() if n < most]
     words = f"{most} seed{'s' if most != 1 else ''}"
-    if fewer:
-        groups = ["{}: {}".format(", ".join(names), n) for n, names in fewer.items()]
-        words += f" ({'; '.join(groups)})"
-    return words
+    return words + (f" ({'; '.join(fewer)})" if fewer else "")
 
 
 def _seed_note(agg: pd.DataFrame) -> str:
     """ "; learned methods (mean action) averaged over ours, local: 1 training seed; ours_es:
     3." — how the learned rows acted and the seeds behind each, grouped by their number."""
-    learned = agg[agg["seeds"] > 0].groupby("method", sort=False)["seeds"].max()
-    if learned.empty:
+    groups = _methods_by_seeds(agg)
+    if not groups:
         return "."
-    words = _action_words(agg)
-    groups: dict[int, list[str]] = {}
-    for method, seeds in learned.items():
-        groups.setdefault(int(seeds), []).append(str(method))
     parts = [
         f"{', '.join(names)}: {n} training seed{'s' if n > 1 else ''}"
         for n, names in groups.items()
     ]
-    return f"; learned methods ({words}) averaged over " + "; ".join(parts) + "."
+    return f"; learned methods ({_action_words(agg)}) averaged over " + "; ".join(parts) + "."
 
 
 def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> str:
@@ -656,8 +656,8 @@ SHORT_CLAIMS = {
 """The same claims in the few words of the README's one-line verdicts."""
 
 
-LEARNED_NAMES = {"ours": "Ours", "local": "Local", "nocom": "No-com", "nodynamics": "No-dynamics"}
-"""The study's learned methods and the names its claims give them."""
+LEARNED_NAMES = dict(zip(CLAIM_ORDER, ("Ours", "Local", "No-com", "No-dynamics"), strict=True))
+"""The study's learned methods, in claim 4's order, and the names its claims give them."""
 
 
 def stand_ins(methods: set[str]) -> dict[str, str]:
@@ -665,13 +665,11 @@ def stand_ins(methods: set[str]) -> dict[str, str]:
     ``ours_es`` for ``ours`` (the same policy by imitation + ES) where ``ours`` is absent;
     and where none of the four is present, the variants of one recipe suffix
     (``ours_mix``, ``local_mix``, ...: the same structures trained by another recipe)."""
-    if any(m in methods for m in LEARNED_NAMES):
-        return {"ours_es": "ours"} if "ours" not in methods and "ours_es" in methods else {}
     suffixes = {m.removeprefix("ours_") for m in methods if m.startswith("ours_")}
-    if len(suffixes) != 1:
-        return {"ours_es": "ours"} if "ours_es" in methods else {}
-    (suffix,) = suffixes
-    return {f"{m}_{suffix}": m for m in LEARNED_NAMES if f"{m}_{suffix}" in methods}
+    if not any(m in methods for m in LEARNED_NAMES) and len(suffixes) == 1:
+        (suffix,) = suffixes
+        return {f"{m}_{suffix}": m for m in LEARNED_NAMES if f"{m}_{suffix}" in methods}
+    return {"ours_es": "ours"} if "ours" not in methods and "ours_es" in methods else {}
 
 
 def claims(
@@ -790,7 +788,7 @@ def claims(
         )
 
     # 4. Training: R1 and R2 of Ours > Local > No-com, No-dynamics lowest
-    order = ["ours", "local", "nocom", "nodynamics"]
+    order = list(CLAIM_ORDER)
     if returns is not None and set(order) <= set(returns["method"]):
         r = returns.set_index("method").loc[order]
         r1 = ", ".join(f"{m} {r.R1_mean[m]:.2f} ± {_ci(r.R1_ci[m])}" for m in order)
