@@ -720,8 +720,9 @@ def test_training_cli_reports_a_folder_of_runs(tmp_path, capsys):
 
 def test_training_cli_pools_published_curves_with_new_runs(tmp_path, capsys):
     """Runs whose folders are gone count through a published folder's training_curves.csv,
-    beside folders of new runs; one run in two sources is refused; rows follow claim 4's order
-    by the name before a suffix (``ours_mix`` before ``local_mix`` before ``nocom_mix``)."""
+    beside folders of new runs; one run in two sources is taken once where its curves agree and
+    refused where they differ; rows follow claim 4's order by the name before a suffix
+    (``ours_mix`` before ``local_mix`` before ``nocom_mix``)."""
     from mtorch.eval import training
 
     def run(root, method, seed, r1):
@@ -741,8 +742,11 @@ def test_training_cli_pools_published_curves_with_new_runs(tmp_path, capsys):
     claim = out.split("\n\n")[1]
     assert claim.index("ours_mix") < claim.index("local_mix") < claim.index("nocom_mix")
     assert "5.50 ±" in claim and "3.00" in claim
+    run(tmp_path / "new", "ours_mix", 0, 5.0)  # repeated bit for bit: taken once
+    training.main([str(tmp_path / "new"), str(tmp_path / "published")])
+    assert "5.50 ±" in capsys.readouterr().out.split("\n\n")[1]
     run(tmp_path / "new", "ours_mix", 1, 9.0)
-    with pytest.raises(SystemExit, match="ours_mix seed 1 is in both"):
+    with pytest.raises(SystemExit, match="ours_mix seed 1 is in both .* with different curves"):
         training.main([str(tmp_path / "new"), str(tmp_path / "published")])
     with pytest.raises(SystemExit, match="no such folder: .*absent"):
         training.main([str(tmp_path / "absent")])

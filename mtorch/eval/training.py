@@ -244,7 +244,8 @@ def convergence(
 def gather_curves(sources: list[Path]) -> pd.DataFrame:
     """The curves of every source, tidy as :func:`read_curves`: a folder of runs, or a published
     folder (``publish=``) whose ``training_curves.csv`` keeps the curves of runs whose folders
-    are gone. A method and seed found in two sources is refused, naming both."""
+    are gone. A method and seed found in two sources is taken once where its curves are the same
+    in both (a run repeated bit for bit) and refused, naming both, where they differ."""
     parts: dict[Path, pd.DataFrame] = {}
     for source in sources:
         published = source / "training_curves.csv"
@@ -256,16 +257,31 @@ def gather_curves(sources: list[Path]) -> pd.DataFrame:
             raise FileNotFoundError(f"no such folder: {source}")
     seen: dict[tuple[str, int], Path] = {}
     for source, curves in parts.items():
+        repeated = []
         for method, seed in curves[["method", "seed"]].drop_duplicates().itertuples(index=False):
-            if (method, seed) in seen:
+            if (method, seed) not in seen:
+                seen[(method, seed)] = source
+            elif _run_curves(curves, method, seed).equals(
+                _run_curves(parts[seen[(method, seed)]], method, seed)
+            ):
+                repeated.append((method, seed))
+            else:
                 raise ValueError(
-                    f"{method} seed {seed} is in both {seen[(method, seed)]} and {source}: "
-                    "give each run once"
+                    f"{method} seed {seed} is in both {seen[(method, seed)]} and {source} "
+                    "with different curves: give each run once"
                 )
-            seen[(method, seed)] = source
+        keep = ~pd.Series(list(zip(curves.method, curves.seed))).isin(repeated).to_numpy()
+        parts[source] = curves[keep]
     curves = pd.concat(parts.values(), ignore_index=True)
     # runs in the order one folder of them gives (read_curves: by method, then seed)
     return curves.sort_values(["method", "seed"], kind="stable", ignore_index=True)
+
+
+def _run_curves(curves: pd.DataFrame, method: str, seed: int) -> pd.DataFrame:
+    """One run's curves in a fixed order, to compare two sources of it."""
+    run = curves[(curves.method == method) & (curves.seed == seed)]
+    run = run[["metric", "frames", "value"]].sort_values(["metric", "frames"], kind="stable")
+    return run.astype({"frames": "int64", "value": "float64"}).reset_index(drop=True)
 
 
 def parser():
