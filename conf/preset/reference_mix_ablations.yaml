@@ -2,7 +2,8 @@
 # ours_mix and all three of its ablations trained by the same recipe (local_mix, nocom_mix,
 # nodynamics_mix): every setting of preset=reference_mix_local, with the two ablations it lacks;
 # claim 4 (R1 and R2 over seeds, with 95% CIs) and the grids under the curriculum in one report.
-# Measured so far in docs/experiments.md ("Local trained on the curriculum").
+# Measured in docs/experiments.md ("The curriculum's ablations ... and claim 4"; published, assembled
+# from the runs, in outputs/reference/ours_mix_ablations).
 defaults:
   - reference_mix_local
   - _self_
