@@ -257,21 +257,19 @@ def gather_curves(sources: list[Path]) -> pd.DataFrame:
             raise FileNotFoundError(f"no such folder: {source}")
     seen: dict[tuple[str, int], Path] = {}
     for source, curves in parts.items():
-        repeated = []
         for method, seed in curves[["method", "seed"]].drop_duplicates().itertuples(index=False):
-            if (method, seed) not in seen:
-                seen[(method, seed)] = source
-            elif _run_curves(curves, method, seed).equals(
-                _run_curves(parts[seen[(method, seed)]], method, seed)
+            first = seen.setdefault((method, seed), source)
+            if first == source:
+                continue
+            if not _run_curves(curves, method, seed).equals(
+                _run_curves(parts[first], method, seed)
             ):
-                repeated.append((method, seed))
-            else:
                 raise ValueError(
-                    f"{method} seed {seed} is in both {seen[(method, seed)]} and {source} "
+                    f"{method} seed {seed} is in both {first} and {source} "
                     "with different curves: give each run once"
                 )
-        keep = ~pd.Series(list(zip(curves.method, curves.seed))).isin(repeated).to_numpy()
-        parts[source] = curves[keep]
+            kept = parts[source]
+            parts[source] = kept[(kept.method != method) | (kept.seed != seed)]
     curves = pd.concat(parts.values(), ignore_index=True)
     # runs in the order one folder of them gives (read_curves: by method, then seed)
     return curves.sort_values(["method", "seed"], kind="stable", ignore_index=True)
