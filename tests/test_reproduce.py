@@ -11,6 +11,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
+import yaml
+from omegaconf import OmegaConf
 
 from mtorch.config import CONF_DIR, compose_config, to_typed
 from mtorch.reproduce import ReproduceConfig, check, reproduce
@@ -175,6 +177,50 @@ def test_every_preset_passes_the_check_before_any_run(tmp_path, preset):
     cfg = to_typed(compose_config("reproduce", [f"preset={preset}"]), ReproduceConfig)
     check(cfg, tmp_path)
     assert cfg.methods and cfg.eval_methods
+
+
+# Each published folder's training and the preset the docs say reproduces it.
+PUBLISHED = [
+    ("reference", "outputs/reference"),
+    ("reference_es", "outputs/reference"),
+    ("reference_sampled", "outputs/reference/sampled_selection"),
+    ("reference_mix", "outputs/reference/ours_mix"),
+    ("reference_mix_local", "outputs/reference/ours_mix_local"),
+    ("reference_mix_ablations", "outputs/reference/ours_mix_ablations"),
+]
+# Settings of the run, not of the recipe: what it prints, keeps on disk and runs on.
+RUN_ONLY = {"threads", "progress", "resume", "keep_evaluated"}
+
+
+def _leaves(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_leaves(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+@pytest.mark.parametrize("preset, folder", PUBLISHED)
+def test_a_preset_still_composes_the_training_configs_it_published(preset, folder):
+    """A changed default (say algo.epochs) must not silently change what a documented preset
+    reproduces: every setting recorded in a published training config is what the preset
+    composes today. Fields added since a publication are absent from its configs and skipped."""
+    cfg = to_typed(compose_config("reproduce", [f"preset={preset}"]), ReproduceConfig)
+    root = Path(__file__).parents[1] / folder / "configs" / "train"
+    for method in cfg.methods:
+        for seed in cfg.seeds:
+            published = _leaves(yaml.safe_load((root / method / f"seed{seed}.yaml").read_text()))
+            overrides = [f"method={method}", f"seed={seed}", f"algo={cfg.algo}"]
+            composed = compose_config("train", [*overrides, *cfg.train_overrides])
+            composed = _leaves(OmegaConf.to_container(composed, resolve=True))
+            changed = {
+                key: (value, composed.get(key, "<gone>"))
+                for key, value in published.items()
+                if key not in RUN_ONLY and composed.get(key, "<gone>") != value
+            }
+            assert not changed, f"{method} seed {seed}: (published, composed) {changed}"
 
 
 def test_a_recipe_method_is_not_trained_by_another_recipe(tmp_path):
