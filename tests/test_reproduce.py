@@ -206,7 +206,8 @@ def _leaves(tree: dict, prefix: str = "") -> dict:
 def test_a_preset_still_composes_the_training_configs_it_published(preset, folder):
     """A changed default (say algo.epochs) must not silently change what a documented preset
     reproduces: every setting recorded in a published training config is what the preset
-    composes today. Fields added since a publication are absent from its configs and skipped."""
+    composes today, and its selection tried the factors the preset tries. Fields added since a
+    publication are absent from its configs and skipped."""
     cfg = to_typed(compose_config("reproduce", [f"preset={preset}"]), ReproduceConfig)
     root = Path(__file__).parents[1] / folder / "configs" / "train"
     for method in cfg.methods:
@@ -221,6 +222,13 @@ def test_a_preset_still_composes_the_training_configs_it_published(preset, folde
                 if key not in RUN_ONLY and composed.get(key, "<gone>") != value
             }
             assert not changed, f"{method} seed {seed}: (published, composed) {changed}"
+    # and it chooses the actors as they were chosen: on the grids, at the factors tried there
+    selection = Path(__file__).parents[1] / folder / "selection"
+    assert cfg.select == selection.is_dir()
+    tried = {
+        k for f in selection.glob("*/*_scales.csv") for k in pd.read_csv(f).concentration_scale
+    }
+    assert tried == set(cfg.select_scales), f"{folder} tried the factors {sorted(tried)}"
 
 
 def test_a_recipe_method_is_not_trained_by_another_recipe(tmp_path):
