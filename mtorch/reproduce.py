@@ -230,7 +230,8 @@ def publish(
 ) -> None:
     """Copy a finished reproduction in ``output_dir`` into ``dest`` (see ``publish``): each
     run's ``checkpoints/<run_checkpoint>.pt`` as its published actor, and with ``selected`` the
-    selection's table as ``selection/<method>/seed<k>.csv``."""
+    selection's tables as ``selection/<method>/seed<k>.csv`` (the actors) and
+    ``seed<k>_scales.csv`` (the sampling factors, where they were chosen too)."""
     copies = {
         output_dir / "timing.json": dest / "timing.json",
         output_dir / "eval" / "trials.csv": dest / "trials.csv",
@@ -246,6 +247,9 @@ def publish(
         copies[actor] = dest / "checkpoints" / method / f"seed{seed}.pt"
         copies[run / "selection" / "selection.csv"] = (
             dest / "selection" / method / f"seed{seed}.csv"
+        )
+        copies[run / "selection" / "scales.csv"] = (  # with select_scales: the factors' scores
+            dest / "selection" / method / f"seed{seed}_scales.csv"
         )
         copies[run / "config.yaml"] = dest / "configs" / "train" / method / f"seed{seed}.yaml"
     for source, target in copies.items():

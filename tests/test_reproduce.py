@@ -137,6 +137,8 @@ def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
     kept = weights(run / "checkpoints" / f"actor-{chosen}.pt")
     assert all(torch.equal(published[k], kept[k]) for k in kept)
     assert (tmp_path / "published" / "selection" / "ours" / "seed0.csv").is_file()
+    scores = pd.read_csv(tmp_path / "published" / "selection" / "ours" / "seed0_scales.csv")
+    assert set(scores["concentration_scale"]) == {1.0, 1000.0}
 
 
 def test_cli_rejects_a_bad_method():
