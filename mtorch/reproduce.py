@@ -84,9 +84,11 @@ class ReproduceConfig:
     evaluation, which then takes no ``concentration_scale`` from ``eval_overrides``, samples
     each run's actor at its own factor (rows ``sample x<factor>``)."""
     publish: str | None = None
-    """A folder to copy the results into once the report is written (``outputs/reference`` for
-    the published ones): the report, each run's selected actor as ``checkpoints/<method>/
-    seed<k>.pt`` (what mtorch-eval reads by default), the resolved configs and timing.json."""
+    """A folder to copy the results into once the report is written (one under
+    ``outputs/reference`` for the published ones): the report, each run's selected actor as
+    ``checkpoints/<method>/seed<k>.pt``, the resolved configs and timing.json. Publishing into
+    the headline folder (``mtorch.eval.report.HEADLINE``) also rewrites docs/results.md and the
+    README's table."""
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in [*LEARNED, *RECIPES]]
@@ -255,13 +257,12 @@ def publish(
     for source, target in copies.items():
         if source.is_file():
             atomic_write(target, lambda tmp, source=source: shutil.copyfile(source, tmp))
-    from mtorch.eval.report import regenerate, update_docs
+    from mtorch.eval.report import HEADLINE, regenerate
 
     repo = Path(CONF_DIR).parent
-    if dest.resolve() == (repo / "outputs" / "reference").resolve():
-        update_docs(dest, repo)  # docs/results.md and the README's results block
-    else:  # the copied pages name the run's report/ folder: rewrite them to name this one
-        regenerate(dest, repo, docs=False)
+    # the copied pages name the run's report/ folder: rewrite them to name this one, and in the
+    # headline folder docs/results.md and the README's results block too
+    regenerate(dest, repo, docs=dest.resolve() == (repo / HEADLINE).resolve())
     _say(f"published into {dest}")
 
 

@@ -492,30 +492,42 @@ def test_claims_follow_the_numbers(agg):
 
 
 # --------------------------------------------------------------------------------------------
-# The published numbers in README and docs are the ones outputs/reference/ gives
+# The published numbers in README and docs are the ones the headline folder gives
 # --------------------------------------------------------------------------------------------
 
 REPO = Path(__file__).resolve().parents[1]
-REFERENCE = REPO / "outputs" / "reference"
+REFERENCE = REPO / "outputs" / "reference"  # the study's single-cell protocol
+HEADLINE = REPO / report.HEADLINE  # what README and docs/results.md are made of
 
 
 def test_readme_and_docs_match_the_published_results():
     """README's summary (between the markers) and docs/results.md are what the report code makes
-    of outputs/reference/; after publishing, `python -m mtorch.eval.report outputs/reference`
-    rewrites them."""
-    for path, text in report.render_docs(REFERENCE, REPO).items():
+    of the headline folder (report.HEADLINE); after publishing, `report.REGENERATE` rewrites
+    them."""
+    for path, text in report.render_docs(HEADLINE, REPO).items():
         assert path.read_text() == text, (
-            f"{path.relative_to(REPO)} is not what outputs/reference/ gives: run "
+            f"{path.relative_to(REPO)} is not what {report.HEADLINE} gives: run "
             f"`{report.REGENERATE}`"
         )
 
 
-def test_summary_is_readable_at_100_columns():
-    results, _ = report.read_published(REFERENCE)
+@pytest.mark.parametrize("folder", [REFERENCE, HEADLINE], ids=["reference", "headline"])
+def test_summary_is_readable_at_100_columns(folder):
+    results, _ = report.read_published(folder)
     summary = report.summary_markdown(report.aggregate(results))
     assert max(len(line) for line in summary.splitlines()) <= 100
     assert "**Grid A" in summary and "**Grid B" in summary
-    assert "| ours " in summary and " / " in summary
+    assert "| ours" in summary and " / " in summary
+
+
+def test_only_the_headline_folder_rewrites_the_docs(tmp_path, capsys):
+    """Any other folder's report leaves README and docs/results.md alone unless asked for
+    --folder-only, which it then must be: one line naming both folders, nothing written."""
+    with pytest.raises(SystemExit):
+        report.main([str(REFERENCE), "--repo", str(tmp_path)])
+    error = capsys.readouterr().err
+    assert f"{REFERENCE} is not the folder the docs are made of ({report.HEADLINE})" in error
+    assert "--folder-only" in error and not list(tmp_path.iterdir())
 
 
 def test_summary_says_how_the_learned_rows_acted():

@@ -6,8 +6,9 @@ seed. :func:`aggregate` reduces it to mean ± 95% confidence interval over train
 :func:`study_tables` lays that out as the study's tables (methods as rows; grid A's cells by N
 and M, grid B's by P; and t_a), and :func:`write_report` writes every table and every figure its
 inputs allow. :func:`summary_markdown`, :func:`claims` and :func:`results_page` make the pages,
-and ``python -m mtorch.eval.report outputs/reference`` (:func:`regenerate`) rewrites a published
-folder's report, docs/results.md and the README's results block from the published files.
+and ``python -m mtorch.eval.report <folder>`` (:func:`regenerate`) rewrites a published folder's
+report and, for :data:`HEADLINE`, docs/results.md and the README's results block from the
+published files.
 """
 
 from __future__ import annotations
@@ -496,7 +497,10 @@ STATS_TABLES = ("ours_vs_nearest_one", "convergence", "oracle_gap", "paired", "g
 report has them (``<name>.md``)."""
 README_BEGIN = "<!-- results:begin -->"
 README_END = "<!-- results:end -->"
-REGENERATE = "python -m mtorch.eval.report outputs/reference"
+HEADLINE = Path("outputs", "reference", "ours_mix_ablations")
+"""The published folder (relative to the repository) that docs/results.md and the README's
+summary are made of: the fair study, every learned method trained and chosen by one recipe."""
+REGENERATE = f"python -m mtorch.eval.report {HEADLINE.as_posix()}"
 """The command that regenerates the published report, docs/results.md and the README's summary."""
 FIGURES = {
     "training_curves.png": "Training curves: R1, R2 and the held-out SR and TT against frames, "
@@ -611,9 +615,13 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
             ]
     lines += ["**The study's claims against these results**", ""]
     lines += claims(agg, returns, short=True)
-    versus = stats.against_reference(agg)
+    ours = {study: variant for variant, study in stand_ins(set(agg["method"])).items()}
+    ours = ours.get("ours", "ours")
+    versus = stats.against_reference(agg, ours)
     if len(versus):
-        lines += ["", f"**Ours / Nearest-one per cell** ({VERSUS_NOTE})", ""]
+        named = "Ours" if ours == "ours" else f"Ours (`{ours}`)"
+        title = f"**{named} / Nearest-one per cell** ({VERSUS_NOTE})"
+        lines += ["", *textwrap.wrap(title, width=100, break_long_words=False), ""]
         text = stats.versus_text(versus)
         lines.append(text.to_markdown(index=False, disable_numparse=True))
     return "\n".join(lines).rstrip() + "\n"
@@ -1069,7 +1077,11 @@ def parser():
         description="Regenerate a published folder's report from its own results, then "
         "docs/results.md and the README's results summary.",
     )
-    parser.add_argument("reference", type=Path, help="a published folder (outputs/reference)")
+    parser.add_argument(
+        "reference",
+        type=Path,
+        help=f"a published folder; the docs are made of {HEADLINE.as_posix()}",
+    )
     parser.add_argument("--repo", type=Path, default=Path(__file__).resolve().parents[2])
     parser.add_argument("--no-figures", action="store_true", help="only the docs and README")
     parser.add_argument(
@@ -1087,6 +1099,12 @@ def main(argv: list[str] | None = None) -> None:
     args = cli.parse_args(argv)
     if args.no_figures and args.folder_only:
         cli.error("--no-figures skips the folder's report, --folder-only the docs: one of them")
+    headline = (args.repo / HEADLINE).resolve()
+    if not args.folder_only and args.reference.resolve() != headline:
+        cli.error(
+            f"{args.reference} is not the folder the docs are made of ({HEADLINE.as_posix()}): "
+            "add --folder-only to rewrite its own report"
+        )
     written = regenerate(
         args.reference, args.repo, figures_too=not args.no_figures, docs=not args.folder_only
     )
