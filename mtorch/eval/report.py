@@ -911,10 +911,11 @@ def results_page(
     if returns is not None and len(returns):
         lines += [
             (
-                "Final training returns: each run's last 10% of logged points, then mean ± std "
-                "over seeds. In an ES phase these are the returns of the population's trials at "
-                "the training cell, which run to completion or the horizon (R1 is the number of "
-                "objects delivered); they compare across methods trained the same way."
+                "Final training returns: each run's last 10% of logged points, then mean ± 95% "
+                "Student t confidence interval over seeds. In an ES phase these are the returns "
+                "of the population's trials at the training cell, which run to completion or the "
+                "horizon (R1 is the number of objects delivered); they compare across methods "
+                "trained the same way."
             ),
             "",
             returns_markdown(returns),
