@@ -14,12 +14,12 @@ template: |-
   (ours_mix: MAPPO on two team sizes, 3e7 frames, the actor chosen on the grids' held-out
   trials), reference_mixp (ours_mixp: the same with (6, 10) at P = 0 and P = 1 added),
   reference_mix_local (ours_mix and local_mix, Local trained the same way),
-  reference_mix_ablations (ours_mix and all three ablations trained the same way),
-  reference_mix_scaled (reference_mix_local, each actor's sampling factor chosen too), paper (MAPPO
-  at the study's 3e7 frames x 3 seeds). select=true chooses each run's actor on
-  held-out trials of every grid cell (python -m mtorch.eval.select) instead of its training
-  cells. publish=<dir> copies the report, the selected actors and the resolved configs into
-  <dir>.
+  reference_mix_ablations (ours_mix and all three ablations trained and chosen the same way:
+  the README's table), reference_mix_scaled (reference_mix_local, each actor's sampling factor
+  chosen too), paper (MAPPO at the study's 3e7 frames x 3 seeds). select=true chooses each
+  run's actor on held-out trials of every grid cell (python -m mtorch.eval.select) instead of
+  its training cells. publish=<dir> copies the report, the selected actors and the resolved
+  configs into <dir>.
 
   == Examples ==
     mtorch-reproduce                                   # preset=quick
