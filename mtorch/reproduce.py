@@ -257,12 +257,12 @@ def publish(
     for source, target in copies.items():
         if source.is_file():
             atomic_write(target, lambda tmp, source=source: shutil.copyfile(source, tmp))
-    from mtorch.eval.report import HEADLINE, regenerate
+    from mtorch.eval.report import is_headline, regenerate
 
     repo = Path(CONF_DIR).parent
     # the copied pages name the run's report/ folder: rewrite them to name this one, and in the
     # headline folder docs/results.md and the README's results block too
-    regenerate(dest, repo, docs=dest.resolve() == (repo / HEADLINE).resolve())
+    regenerate(dest, repo, docs=is_headline(dest, repo))
     _say(f"published into {dest}")
 
 

@@ -502,6 +502,13 @@ HEADLINE = Path("outputs", "reference", "ours_mix_ablations")
 summary are made of: the fair study, every learned method trained and chosen by one recipe."""
 REGENERATE = f"python -m mtorch.eval.report {HEADLINE.as_posix()}"
 """The command that regenerates the published report, docs/results.md and the README's summary."""
+
+
+def is_headline(folder: Path, repo: Path) -> bool:
+    """Whether ``folder`` is the repository's :data:`HEADLINE` folder, the docs' source."""
+    return Path(folder).resolve() == (Path(repo) / HEADLINE).resolve()
+
+
 FIGURES = {
     "training_curves.png": "Training curves: R1, R2 and the held-out SR and TT against frames, "
     "each training phase shaded.",
@@ -1100,8 +1107,7 @@ def main(argv: list[str] | None = None) -> None:
     args = cli.parse_args(argv)
     if args.no_figures and args.folder_only:
         cli.error("--no-figures skips the folder's report, --folder-only the docs: one of them")
-    headline = (args.repo / HEADLINE).resolve()
-    if not args.folder_only and args.reference.resolve() != headline:
+    if not args.folder_only and not is_headline(args.reference, args.repo):
         cli.error(
             f"{args.reference} is not the folder the docs are made of ({HEADLINE.as_posix()}): "
             "add --folder-only to rewrite its own report"
