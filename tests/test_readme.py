@@ -181,8 +181,10 @@ def test_help_lists_the_groups_that_apply(app):
 
 
 def test_relative_links_resolve():
-    """Every relative link of the README and docs/ names a file or folder of the repo."""
-    for page in [README, *sorted((REPO / "docs").glob("*.md"))]:
+    """Every relative link of the README, docs/ and the published pages under
+    outputs/reference/ names a file or folder of the repo."""
+    published = sorted((REPO / "outputs" / "reference").rglob("*.md"))
+    for page in [README, *sorted((REPO / "docs").glob("*.md")), *published]:
         for target in re.findall(r"\]\(([^)]+)\)", page.read_text()):
             if target.startswith(("http://", "https://", "#")):
                 continue

@@ -326,6 +326,9 @@ def test_write_report_writes_tables_and_figures(results, handset_episode, tmp_pa
         ["sr_tt_vs_m", "sr_tt_vs_p", "training_curves", "trajectories", "priorities"],
     )
     assert not list(tmp_path.rglob("*.tmp"))  # atomic writes leave no temporary behind
+    for page in ("summary.md", "report.md"):  # the folder's pages link within the folder
+        for target in re.findall(r"\]\(([^)#]+)", written[page].read_text()):
+            assert (tmp_path / target).exists(), (page, target)
 
 
 def test_figures_without_optional_inputs(results, nearest_one_episode, tmp_path):

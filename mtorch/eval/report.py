@@ -594,9 +594,13 @@ def _seed_note(agg: pd.DataFrame) -> str:
     return f"; learned methods ({_action_words(agg)}) averaged over " + "; ".join(parts) + "."
 
 
-def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> str:
+def summary_markdown(
+    agg: pd.DataFrame, returns: pd.DataFrame | None = None, details: str = "report.md"
+) -> str:
     """The compact summary the README embeds: both grids as "SR / TT" means (methods as rows,
-    readable at 100 columns) and one line per study claim with its verdict (:func:`claims`)."""
+    readable at 100 columns) and one line per study claim with its verdict (:func:`claims`).
+    ``details`` is the link, relative to where the page lies, to the full page: the folder's
+    ``report.md`` beside its ``summary.md``, ``docs/results.md`` from the README."""
     tables = study_tables(agg[~agg["method"].isin(SUMMARY_LEAVES_OUT)])
     trials = int(agg["trials"].max())
     left_out = sorted(set(SUMMARY_LEAVES_OUT) & set(agg["method"]))
@@ -606,7 +610,7 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
         + _seed_note(agg)
         + " Confidence intervals, the best cells"
         + (f" and {', '.join(left_out)}" if left_out else "")
-        + ": [docs/results.md](docs/results.md)."
+        + f": [{details}]({details})."
     )
     lines = [*textwrap.wrap(intro, width=100, break_on_hyphens=False), ""]
     names = {
@@ -627,7 +631,10 @@ def summary_markdown(agg: pd.DataFrame, returns: pd.DataFrame | None = None) -> 
     versus = stats.against_reference(agg, ours)
     if len(versus):
         named = "Ours" if ours == "ours" else f"Ours (`{ours}`)"
-        title = f"**{named} / Nearest-one per cell** ({VERSUS_NOTE})"
+        title = (
+            f"**{named} / Nearest-one per cell** (lost: unsolved trials, all seeds; "
+            f"[the measures]({details}))"
+        )
         lines += ["", *textwrap.wrap(title, width=100, break_long_words=False), ""]
         text = stats.versus_text(versus)
         lines.append(text.to_markdown(index=False, disable_numparse=True))
@@ -640,7 +647,6 @@ CONVERGENCE_CAPTION = (
     "rose by more than 0.02, or held and TT fell by more than 1%; falling: the mirror case; "
     "else flat (converged at this budget)."
 )
-VERSUS_NOTE = "lost: unsolved trials, all seeds; [the measures](docs/results.md)"
 
 
 def _wrap(number: int, text: str) -> list[str]:
@@ -970,7 +976,7 @@ def render_docs(reference: Path, repo: Path) -> dict[Path, str]:
     relative = os.path.relpath(figure_dir, repo / "docs")
     readme = (repo / "README.md").read_text()
     begin, end = readme.index(README_BEGIN) + len(README_BEGIN), readme.index(README_END)
-    summary = summary_markdown(agg, returns)
+    summary = summary_markdown(agg, returns, details="docs/results.md")
     extra = [
         (reference / f"{name}.md").read_text()
         for name in STATS_TABLES
