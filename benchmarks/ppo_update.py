@@ -4,8 +4,11 @@ eager and under ``torch.compile`` (inductor), with the ops that take the time.
 Collects one batch with the shipped settings (conf/algo/mappo.yaml), computes GAE once, then
 times ``--steps`` forward+backward passes of ``MAPPOLoss`` on its first minibatch, alternating
 eager and compiled for ``--rounds`` rounds; the compile (its first calls, while dynamo
-recompiles) is timed apart. Then the eager
-step's ten costliest ops (torch.profiler, self CPU time).
+recompiles) is timed apart. Then the eager step's ten costliest ops (torch.profiler, self CPU
+time), and its matrix-product floor: the step's matmul FLOPs (the profiler's count of its
+products, forward and backward), the rate its ``mm`` and ``addmm`` reach, the rate of one large
+square ``mm`` on the same threads (what the cores can do), and the update time of the study's
+3e7 frames at that rate with nothing else in a step.
 
     python benchmarks/ppo_update.py --threads 2
     python benchmarks/ppo_update.py --threads 2 --recompile-limit 64   # no fallback to eager
@@ -21,6 +24,8 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from mtorch.config import CONF_DIR, TrainConfig, to_typed
+
+STUDY_FRAMES = 200_000 * 150
 
 
 def main() -> None:
@@ -108,6 +113,38 @@ def main() -> None:
         print(
             f"  {event.key:36s} {event.self_cpu_time_total / 1e3 / args.steps:7.2f} ms/step {share:6.1%}"
         )
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True, with_flops=True) as count:
+        step(minibatch)  # apart: recording the shapes slows the ops
+    matmul_floor(
+        sum(e.flops for e in count.key_averages() if e.key in MATMULS),
+        sum(e.self_cpu_time_total for e in events if e.key in MATMULS) / 1e6 / args.steps,
+        cfg.algo,
+    )
+
+
+MATMULS = ("aten::mm", "aten::addmm", "aten::bmm")
+
+
+def matmul_floor(flops: float, matmul_s: float, algo) -> None:
+    """Print a step's matmul FLOPs and the rate its products reach, the cores' rate on one
+    large square product, and the study's budget's update time at that rate and nothing else."""
+    size = 2048
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    torch.mm(a, b)
+    start, repeats = time.perf_counter(), 10
+    for _ in range(repeats):
+        torch.mm(a, b)
+    peak = 2 * size**3 * repeats / (time.perf_counter() - start)
+    steps = round(STUDY_FRAMES * algo.epochs / algo.minibatch_size)
+    print(
+        f"matmul FLOPs per step {flops / 1e9:.2f} G (forward and backward); the step's mm/addmm "
+        f"{flops / matmul_s / 1e9:.0f} GFLOP/s, a {size}x{size} mm {peak / 1e9:.0f} GFLOP/s"
+    )
+    print(
+        f"the study's 3e7 frames: {steps:,d} steps ({algo.epochs} epochs of "
+        f"{algo.minibatch_size}), {steps * matmul_s / 60:.1f} min of mm/addmm as measured, "
+        f"{steps * flops / peak / 60:.1f} min at the square mm's rate with nothing else"
+    )
 
 
 if __name__ == "__main__":
