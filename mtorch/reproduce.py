@@ -83,6 +83,12 @@ class ReproduceConfig:
     same held-out trials (the selection's ``scales=``); the best is kept with the actor, and the
     evaluation, which then takes no ``concentration_scale`` from ``eval_overrides``, samples
     each run's actor at its own factor (rows ``sample x<factor>``)."""
+    keep_seeds: int = 0
+    """With ``select``: of each method's ``seeds``, keep the ``keep_seeds`` whose chosen actors
+    score best on the held-out trials (most cells of claim 3, then fewest trials lost, then the
+    lowest mean TT difference to Nearest-one; ``seeds.csv|md``), and evaluate and publish only
+    those, so that every method is a population of ``len(seeds)`` runs chosen the same way [ours].
+    The training curves and returns stay every run's. 0 keeps every seed."""
     publish: str | None = None
     """A folder to copy the results into once the report is written (one under
     ``outputs/reference`` for the published ones): the report, each run's selected actor as
@@ -107,6 +113,12 @@ class ReproduceConfig:
             raise ValueError(f"select_scales={self.select_scales} needs select=true")
         if not all(math.isfinite(k) and k > 0 for k in self.select_scales):
             raise ValueError(f"select_scales={self.select_scales}: every factor must be > 0")
+        if self.keep_seeds and not self.select:
+            raise ValueError(f"keep_seeds={self.keep_seeds} needs select=true")
+        if not 0 <= self.keep_seeds <= len(self.seeds):
+            raise ValueError(
+                f"keep_seeds={self.keep_seeds} must be in [0, {len(self.seeds)}] (the seeds given)"
+            )
         check_seeds(seeds=self.seeds)
 
 
@@ -166,6 +178,8 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
             if not ok:
                 failed.append(log)
                 incomplete.add(method)
+        if cfg.keep_seeds:
+            _keep_seeds(cfg, output_dir, incomplete)
         timing["select_s"] = time.perf_counter() - start
     _say(f"[2/3] evaluating on the grids, into {output_dir / 'eval'}")
 
@@ -183,7 +197,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
             f"train_seeds=[{','.join(map(str, cfg.seeds))}]",
             f"checkpoint_dir={output_dir / 'train'}",
             f"hydra.run.dir={output_dir / 'eval'}",
-            *(["run_checkpoint=selected"] if cfg.select else []),
+            *([f"run_checkpoint={_run_checkpoint(cfg)}"] if cfg.select else []),
             *_eval_overrides(cfg),
         ],
         output_dir / "eval" / "stdout.log",
@@ -202,7 +216,7 @@ def reproduce(cfg: ReproduceConfig, output_dir: str | Path) -> dict:
     summary = {"timing": timing, "failed": [str(p) for p in failed]}
     atomic_write_text(output_dir / "timing.json", json.dumps(summary, indent=2) + "\n")
     if cfg.publish and eval_ok and not failed:
-        publish(output_dir, Path(cfg.publish), runs, "selected" if cfg.select else "best")
+        publish(output_dir, Path(cfg.publish), runs, _run_checkpoint(cfg))
     return summary
 
 
@@ -212,6 +226,37 @@ def _say(line: str) -> None:
 
 def _minutes(seconds: float) -> str:
     return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
+
+
+def _run_checkpoint(cfg: ReproduceConfig) -> str:
+    """The actor of each run that is evaluated and published."""
+    return "kept" if cfg.keep_seeds else "selected" if cfg.select else "best"
+
+
+def _keep_seeds(cfg: ReproduceConfig, output_dir: Path, incomplete: set[str]) -> None:
+    """``keep_seeds`` of every method whose runs all trained and were chosen; the scores of
+    every seed in ``seeds.csv|md``."""
+    import pandas as pd
+
+    from mtorch.eval.select import keep_best_runs
+
+    root = output_dir / "train"
+    tables = [
+        keep_best_runs(root, method, cfg.seeds, cfg.keep_seeds).assign(method=method)
+        for method in cfg.methods
+        if method not in incomplete
+    ]
+    if not tables:
+        return
+    table = pd.concat(tables, ignore_index=True).set_index("method").reset_index()
+    atomic_write(output_dir / "seeds.csv", lambda tmp: table.to_csv(tmp, index=False))
+    caption = (
+        f"Each method's runs on the held-out trials (their chosen actors); the {cfg.keep_seeds} "
+        f"best of {len(cfg.seeds)} are kept, evaluated and published."
+    )
+    text = f"{caption}\n\n{table.to_markdown(index=False, floatfmt='+.2f')}\n"
+    atomic_write_text(output_dir / "seeds.md", text)
+    _say(text)
 
 
 def _eval_overrides(cfg: ReproduceConfig) -> list[str]:
@@ -231,11 +276,14 @@ def publish(
     output_dir: Path, dest: Path, runs: list[tuple[str, int]], run_checkpoint: str = "best"
 ) -> None:
     """Copy a finished reproduction in ``output_dir`` into ``dest`` (see ``publish``): each
-    run's ``checkpoints/<run_checkpoint>.pt`` as its published actor, and with ``selected`` the
-    selection's tables as ``selection/<method>/seed<k>.csv`` (the actors) and
-    ``seed<k>_scales.csv`` (the sampling factors, where they were chosen too)."""
+    run's ``checkpoints/<run_checkpoint>.pt`` as its published actor (where it has one: with
+    ``kept``, the kept runs), and with ``selected`` or ``kept`` the selection's tables as
+    ``selection/<method>/seed<k>.csv`` (the actors), ``seed<k>_scales.csv`` (the sampling
+    factors, where they were chosen too) and ``seeds.csv|md`` (the runs, where seeds were kept)."""
     copies = {
         output_dir / "timing.json": dest / "timing.json",
+        output_dir / "seeds.csv": dest / "selection" / "seeds.csv",  # with keep_seeds
+        output_dir / "seeds.md": dest / "selection" / "seeds.md",
         output_dir / "eval" / "trials.csv": dest / "trials.csv",
     }
     for path in (output_dir / "report").rglob("*"):

@@ -105,12 +105,15 @@ def test_tiny_sweep_end_to_end_skips_and_reports_failures(tmp_path):
 
 
 def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
+    """Each run's actor and factor chosen on held-out trials, the better of two seeds kept
+    (keep_seeds), and only it evaluated on the test trials and published."""
     from test_ppo import TINY_PPO, weights
 
     cfg = ReproduceConfig(
         methods=["ours"],
-        seeds=[0],
+        seeds=[0, 1],
         select=True,
+        keep_seeds=1,
         select_scales=[1.0, 1000.0],
         train_overrides=[o for o in TINY_PPO if not o.startswith(("algo=", "progress", "threads"))],
         eval_methods=["ours", "nearest_one"],
@@ -119,7 +122,11 @@ def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
     )
     summary = reproduce(cfg, tmp_path)
     assert summary["failed"] == [] and summary["timing"]["select_s"] > 0
-    run = tmp_path / "train" / "ours" / "seed0"
+    seeds = pd.read_csv(tmp_path / "seeds.csv")
+    assert seeds["kept"].tolist() == [True, False] and sorted(seeds["seed"]) == [0, 1]
+    kept, dropped = seeds["seed"]
+    assert not (tmp_path / "train" / "ours" / f"seed{dropped}" / "checkpoints" / "kept.pt").exists()
+    run = tmp_path / "train" / "ours" / f"seed{kept}"
     assert len(list((run / "checkpoints").glob("actor-*.pt"))) == 3  # kept_evaluated
     chosen = pd.read_csv(run / "selection" / "selection.csv")["frames"][0]
     actions = set(pd.read_csv(run / "selection" / "results.csv")["action"])
@@ -127,17 +134,21 @@ def test_select_chooses_on_the_grids_and_publishes_the_chosen_actor(tmp_path):
     assert "seed: 1000003" in (run / "selection" / "config.yaml").read_text()  # not the test's 7
     factor = pd.read_csv(run / "selection" / "scales.csv")["concentration_scale"][0]
     evaluated = (tmp_path / "eval" / "config.yaml").read_text()
-    assert "run_checkpoint: selected" in evaluated and "seed: 7" in evaluated
+    assert "run_checkpoint: kept" in evaluated and "seed: 7" in evaluated
     assert "concentration_scale: null" in evaluated  # each actor at its chosen factor
-    acted = pd.read_csv(tmp_path / "eval" / "results.csv").query("method == 'ours'")["action"]
-    assert set(acted) == {"sample" if factor == 1 else "sample x1000"}
-    saved = torch.load(tmp_path / "published" / "checkpoints" / "ours" / "seed0.pt")
+    ours = pd.read_csv(tmp_path / "eval" / "results.csv").query("method == 'ours'")
+    assert set(ours["action"]) == {"sample" if factor == 1 else "sample x1000"}
+    assert set(ours["seed"]) == {kept}  # the dropped run is not evaluated
+    published = tmp_path / "published"
+    saved = torch.load(published / "checkpoints" / "ours" / f"seed{kept}.pt")
     assert saved["architecture"]["concentration_scale"] == factor
-    published = weights(tmp_path / "published" / "checkpoints" / "ours" / "seed0.pt")
-    kept = weights(run / "checkpoints" / f"actor-{chosen}.pt")
-    assert all(torch.equal(published[k], kept[k]) for k in kept)
-    assert (tmp_path / "published" / "selection" / "ours" / "seed0.csv").is_file()
-    scores = pd.read_csv(tmp_path / "published" / "selection" / "ours" / "seed0_scales.csv")
+    actor = weights(published / "checkpoints" / "ours" / f"seed{kept}.pt")
+    chosen = weights(run / "checkpoints" / f"actor-{chosen}.pt")
+    assert all(torch.equal(actor[k], chosen[k]) for k in chosen)
+    assert not (published / "checkpoints" / "ours" / f"seed{dropped}.pt").exists()
+    assert (published / "selection" / "ours" / f"seed{kept}.csv").is_file()
+    assert (published / "selection" / "seeds.md").is_file()
+    scores = pd.read_csv(published / "selection" / "ours" / f"seed{kept}_scales.csv")
     assert set(scores["concentration_scale"]) == {1.0, 1000.0}
 
 
@@ -162,6 +173,8 @@ def test_cli_rejects_a_bad_method():
         ({"seeds": [0, -1]}, r"seeds=\[0, -1\]"),
         ({"select_scales": [3.0]}, r"select_scales=\[3.0\] needs select=true"),
         ({"select": True, "select_scales": [0.0]}, "every factor must be > 0"),
+        ({"keep_seeds": 1}, "keep_seeds=1 needs select=true"),
+        ({"select": True, "keep_seeds": 2}, r"keep_seeds=2 must be in \[0, 1\]"),
     ],
 )
 def test_bad_overrides_fail_before_any_run(tmp_path, changes, shown):

@@ -9,7 +9,7 @@ from conftest import TINY_EVAL_OVERRIDES
 from test_ppo import compose_ppo, weights
 
 from mtorch.eval.evaluate import evaluate
-from mtorch.eval.select import claim_cells, main
+from mtorch.eval.select import claim_cells, keep_best_runs, main
 from mtorch.train import train
 
 TINY_GRIDS = [o for o in TINY_EVAL_OVERRIDES if not o.startswith("methods=")]
@@ -39,6 +39,32 @@ def test_claim_cells_counts_full_success_no_slower_than_the_reference():
     means = pd.DataFrame(ref + late).drop(columns="seed").assign(seeds=3)  # report's aggregate
     table = claim_cells(means, "ours")
     assert table["seed"].tolist() == [None] and table["lost"].tolist() == [3]
+
+
+def test_keep_best_runs_keeps_the_best_chosen_actors_by_the_claim(tmp_path):
+    """Each run is scored by its chosen actor (the factor's row where one was chosen); the best
+    keep get kept.pt, a copy of selected.pt, and a run no longer among them loses its own."""
+    columns = ["cells", "of", "lost", "mean dTT (%)"]
+    scores = {0: [9, 13, 0, -1.0], 1: [11, 13, 2, -3.0], 2: [11, 13, 0, -0.5], 3: [8, 13, 0, -5]}
+    for seed, row in scores.items():
+        folder = tmp_path / "ours" / f"seed{seed}"
+        (folder / "selection").mkdir(parents=True)
+        (folder / "checkpoints").mkdir()
+        (folder / "checkpoints" / "selected.pt").write_text(f"actor of seed {seed}")
+        (folder / "checkpoints" / "kept.pt").write_text("kept by an earlier choice")
+        # the actor's row at the training's factor; seeds 0-2 chose another (scales.csv)
+        actor = row if seed == 3 else [13, 13, 0, -9.0]
+        actors = pd.DataFrame([actor, [0] * 4], columns=columns).assign(frames=[2, 1])
+        actors.to_csv(folder / "selection" / "selection.csv", index=False)
+        if seed != 3:
+            pd.DataFrame([row], columns=columns).to_csv(folder / "selection" / "scales.csv")
+    table = keep_best_runs(tmp_path, "ours", [0, 1, 2, 3], keep=2)
+    assert table["seed"].tolist() == [2, 1, 0, 3] and table["kept"].tolist() == [1, 1, 0, 0]
+    assert table["cells"].tolist() == [11, 11, 9, 8]
+    for seed in scores:
+        kept = tmp_path / "ours" / f"seed{seed}" / "checkpoints" / "kept.pt"
+        assert kept.is_file() == (seed in (1, 2))
+        assert not kept.is_file() or kept.read_text() == f"actor of seed {seed}"
 
 
 def test_select_scores_every_kept_actor_and_copies_the_best(tmp_path, capsys):

@@ -204,6 +204,32 @@ def choose_scale(run: Path, overrides: list[str], scales: list[float]) -> pd.Dat
     return table
 
 
+def keep_best_runs(root: Path, method: str, seeds: list[int], keep: int) -> pd.DataFrame:
+    """Of ``method``'s chosen runs ``root/<method>/seed<k>``, the ``keep`` whose chosen actors
+    score best on the held-out trials (each run's first row of ``selection/scales.csv``, or of
+    ``selection.csv`` where no factor was chosen; :func:`claim_cells`' order) get
+    ``checkpoints/kept.pt``, a copy of ``selected.pt``; the others lose theirs. Returns the
+    scores, one row per seed, best first, with ``kept``."""
+    rows = []
+    for seed in seeds:
+        folder = root / method / f"seed{seed}" / "selection"
+        scores = folder / "scales.csv"
+        first = pd.read_csv(scores if scores.is_file() else folder / "selection.csv").iloc[0]
+        rows.append(
+            {"seed": seed, **{k: first[k] for k in ("cells", "of", "lost", "mean dTT (%)")}}
+        )
+    table = best_first(pd.DataFrame(rows).astype({"cells": int, "of": int, "lost": int}))
+    table = table.assign(kept=table.index < keep)
+    for seed, kept in zip(table["seed"], table["kept"]):
+        checkpoints = root / method / f"seed{seed}" / "checkpoints"
+        if kept:
+            chosen = checkpoints / "selected.pt"
+            atomic_write(checkpoints / "kept.pt", lambda tmp, c=chosen: shutil.copyfile(c, tmp))
+        else:
+            (checkpoints / "kept.pt").unlink(missing_ok=True)
+    return table
+
+
 def _write_table(stem: Path, table: pd.DataFrame, caption: str) -> None:
     """``table`` (:func:`claim_cells`' columns) as ``<stem>.csv`` and, under ``caption``, as
     ``<stem>.md``, which is also printed."""

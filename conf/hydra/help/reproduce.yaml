@@ -35,6 +35,8 @@ template: |-
   == Keys ==
     methods, seeds, algo, train_overrides, eval_methods, eval_overrides, jobs, select,
     select_scales (with select: the concentration factors each chosen actor is scored at on
-    the held-out trials; it samples at the best in the evaluation), publish
+    the held-out trials; it samples at the best in the evaluation), keep_seeds (with select:
+    evaluate and publish only the K runs of each method whose chosen actors score best on the
+    held-out trials; seeds.md), publish
 
   ${hydra.help.footer}
