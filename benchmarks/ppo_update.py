@@ -22,10 +22,9 @@ import time
 
 import torch
 from hydra import compose, initialize_config_dir
+from train_throughput import STUDY_FRAMES  # the benchmark beside this one
 
 from mtorch.config import CONF_DIR, TrainConfig, to_typed
-
-STUDY_FRAMES = 200_000 * 150
 
 
 def main() -> None:

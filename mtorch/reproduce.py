@@ -238,7 +238,7 @@ def _keep_seeds(cfg: ReproduceConfig, output_dir: Path, incomplete: set[str]) ->
     every seed in ``seeds.csv|md``."""
     import pandas as pd
 
-    from mtorch.eval.select import keep_best_runs
+    from mtorch.eval.select import keep_best_runs, write_table
 
     root = output_dir / "train"
     tables = [
@@ -249,14 +249,11 @@ def _keep_seeds(cfg: ReproduceConfig, output_dir: Path, incomplete: set[str]) ->
     if not tables:
         return
     table = pd.concat(tables, ignore_index=True).set_index("method").reset_index()
-    atomic_write(output_dir / "seeds.csv", lambda tmp: table.to_csv(tmp, index=False))
     caption = (
         f"Each method's runs on the held-out trials (their chosen actors); the {cfg.keep_seeds} "
         f"best of {len(cfg.seeds)} are kept, evaluated and published."
     )
-    text = f"{caption}\n\n{table.to_markdown(index=False, floatfmt='+.2f')}\n"
-    atomic_write_text(output_dir / "seeds.md", text)
-    _say(text)
+    write_table(output_dir / "seeds", table, caption)
 
 
 def _eval_overrides(cfg: ReproduceConfig) -> list[str]:

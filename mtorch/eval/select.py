@@ -166,7 +166,7 @@ def select(run: Path, overrides: list[str]) -> pd.DataFrame:
         f"{run}: {method}'s kept actors on held-out trials (seed {cfg.seed}, {cfg.trials} per "
         f"cell, {cfg.action_label}) against {REFERENCE}; selected.pt = {chosen.name}"
     )
-    _write_table(run / "selection" / "selection", table, caption)
+    write_table(run / "selection" / "selection", table, caption)
     return table
 
 
@@ -200,7 +200,7 @@ def choose_scale(run: Path, overrides: list[str], scales: list[float]) -> pd.Dat
         f"held-out trials (seed {cfg.seed}, {cfg.trials} per cell) against {REFERENCE}; "
         f"selected.pt samples at x{chosen:g}"
     )
-    _write_table(run / "selection" / "scales", table, caption)
+    write_table(run / "selection" / "scales", table, caption)
     return table
 
 
@@ -230,7 +230,7 @@ def keep_best_runs(root: Path, method: str, seeds: list[int], keep: int) -> pd.D
     return table
 
 
-def _write_table(stem: Path, table: pd.DataFrame, caption: str) -> None:
+def write_table(stem: Path, table: pd.DataFrame, caption: str) -> None:
     """``table`` (:func:`claim_cells`' columns) as ``<stem>.csv`` and, under ``caption``, as
     ``<stem>.md``, which is also printed."""
     atomic_write(stem.with_suffix(".csv"), lambda tmp: table.to_csv(tmp, index=False))
