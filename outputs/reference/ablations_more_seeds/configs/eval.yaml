@@ -192,10 +192,11 @@ trials: 100
 seed: 0
 train_seeds:
 - 3
+- 4
 checkpoint_dir: outputs/runs/pop_abl
 run_checkpoint: selected
 device: cpu
-threads: 1
+threads: 2
 jobs: 1
 per_trial: true
 action: sample
