@@ -193,10 +193,11 @@ seed: 0
 train_seeds:
 - 3
 - 4
-checkpoint_dir: outputs/runs/pop_abl
-run_checkpoint: selected
+- 5
+checkpoint_dir: outputs/reference/ablations_more_seeds/checkpoints
+run_checkpoint: best
 device: cpu
-threads: 2
+threads: 1
 jobs: 1
 per_trial: true
 action: sample
