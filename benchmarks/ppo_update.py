@@ -13,6 +13,7 @@ square ``mm`` on the same threads (what the cores can do), and the update time o
     python benchmarks/ppo_update.py --threads 2
     python benchmarks/ppo_update.py --threads 2 --recompile-limit 64   # no fallback to eager
     python benchmarks/ppo_update.py --threads 1 --no-compile
+    python benchmarks/ppo_update.py --threads 2 --no-compile matmul_precision=medium   # oneDNN
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def main() -> None:
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = to_typed(compose("train", overrides=["algo=mappo", *args.overrides]), TrainConfig)
+    torch.set_float32_matmul_precision(cfg.matmul_precision)  # as mtorch.train.train does
     torch.manual_seed(0)
     env_cfg = training_cells(cfg)[0]
     learner = PPO(cfg.algo, [TransportEnv(env_cfg, num_envs=cfg.algo.num_envs, seed=0)], "cpu")
@@ -79,9 +81,15 @@ def main() -> None:
         return (time.perf_counter() - start) / args.steps * 1e3
 
     step(minibatch)  # warm-up
+    if cfg.matmul_precision != "highest":
+        print(
+            f"loss and gradients at {cfg.matmul_precision} against highest: largest difference "
+            f"{precision_difference(cell.loss, minibatch, learner.parameters, cfg):.1e} of each "
+            "tensor's largest value (bfloat16 products would be about 1e-2)"
+        )
     print(
         f"minibatch of {minibatch.numel()} transitions x {env_cfg.n_robots} robots, "
-        f"threads={args.threads}"
+        f"threads={args.threads}, matmul_precision={cfg.matmul_precision}"
     )
     compiled = None
     if not args.no_compile:
@@ -122,6 +130,24 @@ def main() -> None:
 
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::bmm")
+
+
+def precision_difference(loss, minibatch, parameters, cfg) -> float:
+    """The largest difference between the loss and gradients at ``cfg.matmul_precision`` and at
+    ``highest``, relative to each tensor's largest absolute value."""
+
+    def loss_and_gradients(precision: str) -> list[torch.Tensor]:
+        torch.set_float32_matmul_precision(precision)
+        losses = loss(minibatch)
+        total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+        return [total.detach(), *torch.autograd.grad(total, parameters)]
+
+    reference = loss_and_gradients("highest")
+    ours = loss_and_gradients(cfg.matmul_precision)  # the precision of the timed steps again
+    return max(
+        ((a - b).abs().max() / a.abs().max().clamp_min(1e-12)).item()
+        for a, b in zip(reference, ours, strict=True)
+    )
 
 
 def matmul_floor(flops: float, matmul_s: float, algo) -> None:

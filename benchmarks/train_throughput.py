@@ -2,12 +2,15 @@
 
 Runs ``mtorch.train.train`` for ``--frames`` frames and prints collected frames/s, the update
 rate and the projected wall time of the study's budget (2e5 episodes x 150 steps = 3e7 frames).
-Target: that budget in at most 30 minutes on 2 CPU cores. Also prints a checksum of the trained
+Targets: that budget in at most 30 minutes on 2 CPU cores (the learning issue), 15 minutes (the
+speed issue). Also prints a checksum of the trained
 actor's parameters: a speed change that leaves the results as they were leaves it as it was
 (run this script against an older commit with ``PYTHONPATH=<its worktree>`` to compare).
 
     python benchmarks/train_throughput.py --algo maddpg --frames 400000
     python benchmarks/train_throughput.py --algo mappo --frames 262144 --threads 2
+    python benchmarks/train_throughput.py --algo mappo --frames 262144 --threads 2 \
+        env.fused_kernel=true matmul_precision=medium     # the fused env, oneDNN's products
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from hydra import compose, initialize_config_dir
 from mtorch.config import CONF_DIR, AlgoConfig, PPOConfig, TrainConfig, to_typed
 
 STUDY_FRAMES = 200_000 * 150
-TARGET_MINUTES = 30.0
+TARGET_MINUTES = (30.0, 15.0)
 
 
 def main() -> None:
@@ -91,16 +94,19 @@ def main() -> None:
         )
         rate = f"optimiser steps/s     {metrics['train/updates'] / max(update, 1e-9):>12,.1f}"
     projected = STUDY_FRAMES * per_frame
-    print(f"algo={args.algo} {settings} threads={args.threads}")
+    print(
+        f"algo={args.algo} {settings} threads={args.threads} "
+        f"matmul_precision={cfg.matmul_precision}"
+    )
     print(f"frames run            {frames:>12,d}   ({wall:.1f} s wall)")
     print(f"collected frames/s    {frames / collect:>12,.0f}")
     print(rate)
     print(f"frames/s overall      {frames / (collect + update):>12,.0f}")
-    verdict = "met" if projected / 60 <= TARGET_MINUTES else "NOT met"
-    print(
-        f"projected 3e7 frames  {projected / 60:>12.1f} min   (target {TARGET_MINUTES:.0f} min: "
-        f"{verdict})"
+    verdicts = ", ".join(
+        f"{target:.0f} min: {'met' if projected / 60 <= target else 'NOT met'}"
+        for target in TARGET_MINUTES
     )
+    print(f"projected 3e7 frames  {projected / 60:>12.1f} min   (targets {verdicts})")
     print(f"actor checksum        {checksum.hexdigest()[:16]}")
 
 

@@ -596,8 +596,19 @@ class TrainConfig:
     """Show a tqdm progress bar."""
     threads: int = 0
     """Torch intra-op threads; 0 keeps torch's default (all cores)."""
+    matmul_precision: str = "highest"
+    """``torch.set_float32_matmul_precision`` for the run: "highest" (the default; MKL's
+    float32 products, bit for bit the published runs), or "medium", which lets torch hand float32
+    products to oneDNN, allowed to compute them in bfloat16 where the CPU can. On the AMD EPYC
+    of these docs oneDNN keeps float32 accuracy and runs the PPO update's products 2-4x faster
+    than MKL (docs/speed.md, "float32 products through oneDNN"); on a CPU with bfloat16 matrix
+    units (Intel AMX) it may round their inputs to bfloat16."""
 
     def __post_init__(self) -> None:
+        if self.matmul_precision not in ("highest", "high", "medium"):
+            raise ValueError(
+                f"matmul_precision={self.matmul_precision!r} must be highest, high or medium"
+            )
         if self.algo is None:  # Hydra's defaults always choose one; MADDPG for plain Python
             self.algo = AlgoConfig()
         if self.method.policy != "learned":

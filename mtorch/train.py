@@ -84,7 +84,17 @@ def training_cells(cfg: TrainConfig) -> list:
 
 def train(cfg: TrainConfig, output_dir: str | Path) -> dict[str, float]:
     """Train ``cfg.method`` with ``cfg.algo``; returns the final metrics (``train/…``,
-    ``eval/…``, ``best/…``)."""
+    ``eval/…``, ``best/…``). Products run at ``cfg.matmul_precision``, the process's own
+    precision again afterwards."""
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision(cfg.matmul_precision)
+    try:
+        return _train(cfg, output_dir)
+    finally:
+        torch.set_float32_matmul_precision(previous)
+
+
+def _train(cfg: TrainConfig, output_dir: Path) -> dict[str, float]:
     output_dir = Path(output_dir)
     ckpt_dir = output_dir / "checkpoints"
     resuming = cfg.resume and (ckpt_dir / "last.pt").is_file()

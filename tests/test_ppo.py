@@ -62,6 +62,7 @@ def weights(path) -> dict[str, torch.Tensor]:
         ["algo.extra_cells=[[3,4]]"],
         ["algo.stuck_clock=true"],
         ["algo.concentration_scale=3", "algo.concentration_scale_end=3"],
+        ["matmul_precision=medium"],
     ],
 )
 def test_resume_is_bit_identical(tmp_path, extra):
@@ -118,6 +119,40 @@ def test_loss_decreases_on_a_fixed_batch():
         learner.optimiser.step()
     assert total().item() < before - 0.1 * abs(before)
     learner.close()
+
+
+@pytest.mark.skipif(
+    getattr(torch._C._cpu, "_is_amx_tile_supported", lambda: False)(),
+    reason="with bfloat16 matrix units oneDNN may round the products' inputs to bfloat16",
+)
+def test_medium_matmul_precision_keeps_the_loss_and_gradients_to_float_tolerance():
+    """``matmul_precision=medium`` hands the products to oneDNN: another summation order, not
+    bfloat16 arithmetic (which would be off by about 1e-2)."""
+    cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12", "algo.num_cells=64"])
+    torch.manual_seed(0)
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
+    learner = ppo.PPO(cfg.algo, [env], "cpu")
+    learner.start()
+    cell = learner.cells[0]
+    data = next(cell.batches).reshape(-1)
+    learner.close()
+    with torch.no_grad():
+        cell.loss.value_estimator(data)
+
+    def loss_and_gradients(precision: str) -> list[torch.Tensor]:
+        previous = torch.get_float32_matmul_precision()
+        torch.set_float32_matmul_precision(precision)
+        try:
+            losses = cell.loss(data)
+            total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+            return [total.detach(), *torch.autograd.grad(total, learner.parameters)]
+        finally:
+            torch.set_float32_matmul_precision(previous)
+
+    highest, medium = loss_and_gradients("highest"), loss_and_gradients("medium")
+    for a, b in zip(highest, medium, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
+    assert torch.get_float32_matmul_precision() == "highest"
 
 
 def test_step_cost_shapes_what_the_learner_trains_on_not_what_it_logs():
@@ -239,6 +274,7 @@ def test_structured_action_distribution():
         ("algo.extra_cells=[[2,3]]", r"\[\[2, 3\]\] names a cell twice"),  # the env's own
         ("algo.extra_cells=[[3,4],[3,4,0.5]]", "names a cell twice"),
         ("eval_action=greedy", "eval_action='greedy'"),
+        ("matmul_precision=low", "matmul_precision='low'"),
         ("eval_concentration_scale=30", "needs eval_action=sample"),
         ("eval_action=sample eval_concentration_scale=-1", "eval_concentration_scale=-1"),
     ],

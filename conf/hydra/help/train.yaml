@@ -38,7 +38,8 @@ template: |-
     hydra/launcher  local_parallel, local_submitit, slurm (with -m; pip install -e ".[sweep]")
 
   == Frequent keys ==
-    seed, threads, device, logger (csv, tensorboard, wandb), resume, progress, eval_every,
+    seed, threads, matmul_precision (highest, medium: oneDNN's products), device,
+    logger (csv, tensorboard, wandb), resume, progress, eval_every,
     eval_trials, eval_action (mean, sample), eval_concentration_scale, algo.total_frames,
     algo.gates, algo.critic_state, algo.epochs, algo.lr, algo.warm_start, algo.es_iterations,
     env.<field> (e.g. env.n_objects=8)
