@@ -97,16 +97,23 @@ def test_metrics_are_finite_and_the_actor_loads_for_another_team(tmp_path):
     assert action.shape == (3, 5, 4) and ((action == 0) | (action == 1))[..., 2:].all()
 
 
-def test_loss_decreases_on_a_fixed_batch():
-    cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12"])
+def fixed_batch(overrides: list[str]):
+    """A learner, its cell and one collected batch of 16 x 12 transitions, with GAE's targets."""
+    cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12", *overrides])
     torch.manual_seed(0)
     env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
     learner = ppo.PPO(cfg.algo, [env], "cpu")
     learner.start()
     cell = learner.cells[0]
     data = next(cell.batches).reshape(-1)
+    learner.close()
     with torch.no_grad():
         cell.loss.value_estimator(data)
+    return learner, cell, data
+
+
+def test_loss_decreases_on_a_fixed_batch():
+    learner, cell, data = fixed_batch([])
 
     def total() -> torch.Tensor:
         losses = cell.loss(data)
@@ -118,7 +125,6 @@ def test_loss_decreases_on_a_fixed_batch():
         total().backward()
         learner.optimiser.step()
     assert total().item() < before - 0.1 * abs(before)
-    learner.close()
 
 
 @pytest.mark.skipif(
@@ -128,16 +134,7 @@ def test_loss_decreases_on_a_fixed_batch():
 def test_medium_matmul_precision_keeps_the_loss_and_gradients_to_float_tolerance():
     """``matmul_precision=medium`` hands the products to oneDNN: another summation order, not
     bfloat16 arithmetic (which would be off by about 1e-2)."""
-    cfg = compose_ppo(["algo.num_envs=16", "algo.rollout_steps=12", "algo.num_cells=64"])
-    torch.manual_seed(0)
-    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=16, seed=0)
-    learner = ppo.PPO(cfg.algo, [env], "cpu")
-    learner.start()
-    cell = learner.cells[0]
-    data = next(cell.batches).reshape(-1)
-    learner.close()
-    with torch.no_grad():
-        cell.loss.value_estimator(data)
+    learner, cell, data = fixed_batch(["algo.num_cells=64"])
 
     def loss_and_gradients(precision: str) -> list[torch.Tensor]:
         previous = torch.get_float32_matmul_precision()
