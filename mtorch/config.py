@@ -600,8 +600,8 @@ class TrainConfig:
     """``torch.set_float32_matmul_precision`` for the run: "highest" (the default; MKL's
     float32 products, bit for bit the published runs), or "medium", which lets torch hand float32
     products to oneDNN, allowed to compute them in bfloat16 where the CPU can. On the AMD EPYC
-    of these docs oneDNN keeps float32 accuracy and runs the PPO update's products 2-4x faster
-    than MKL (docs/speed.md, "float32 products through oneDNN"); on a CPU with bfloat16 matrix
+    of these docs oneDNN keeps float32 accuracy and runs the PPO update's products 1.9-3.5x faster
+    than MKL (docs/speed.md, "Float32 products through oneDNN"); on a CPU with bfloat16 matrix
     units (Intel AMX) it may round their inputs to bfloat16."""
 
     def __post_init__(self) -> None:
