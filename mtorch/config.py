@@ -413,6 +413,12 @@ class PPOConfig(ESPhase):
     """Reward shaping [ours]: subtracted from the reward of every step the learner trains on.
     Episodes end when every object is delivered, so this prices the completion time (TT) and a
     deadlock costs step_cost per step for ever. The logged R1, R2 and returns are unshaped."""
+    comm_cost: float = 0.0
+    """Reward shaping [ours]: subtracted from the team's reward of a step once for every robot
+    that sent (d_i = 1) and once for every robot that listened (σ_i = 1) in it, a price on
+    communication, so that robots broadcast and answer only where it pays. A variant without
+    global communication (Local and below) never pays it: its sends reach no one. Logged
+    returns are unshaped."""
     gae_lambda: float = 0.95
     """λ of generalised advantage estimation (torchrl GAE; truncated episodes bootstrap)."""
     clip_epsilon: float = 0.2
@@ -486,7 +492,13 @@ class PPOConfig(ESPhase):
         for name in ("gamma", "gae_lambda"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be in [0, 1]")
-        for name in ("entropy_coef", "entropy_coef_end", "critic_coef", "step_cost"):
+        for name in (
+            "entropy_coef",
+            "entropy_coef_end",
+            "critic_coef",
+            "step_cost",
+            "comm_cost",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"algo.{name}={getattr(self, name)!r} must be >= 0")
         if self.activation not in ("tanh", "relu"):

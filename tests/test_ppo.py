@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -172,6 +173,47 @@ def test_step_cost_shapes_what_the_learner_trains_on_not_what_it_logs():
     assert not math.isclose(plain["train/loss_critic"], shaped["train/loss_critic"])
 
 
+def test_comm_cost_charges_the_team_for_each_send_and_listen():
+    """The shaped reward is the env's less comm_cost for every robot that sent and every one
+    that listened in the step, the same for every robot of the team; 0 leaves it as it was."""
+    cfg = compose_ppo(["algo.comm_cost=0.25", "algo.num_envs=8"])
+    torch.manual_seed(0)
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=8, seed=0)
+    learner = ppo.PPO(cfg.algo, [env], "cpu")
+    learner.start()
+    data = next(learner.cells[0].batches)
+    learner.close()
+    reward = data.get(("next", *env.reward_key))
+    events = data.get(("next", "agents", "sends")).sum((-2, -1)) + data.get(
+        ("next", "agents", "listens")
+    ).sum((-2, -1))
+    assert events.max() > 0 and events.min() == 0  # some steps talk, some do not
+    paid = reward - ppo.shaped_reward(data, env, cfg.algo)  # [B, T, N, 1]
+    torch.testing.assert_close(paid, 0.25 * events[..., None, None].expand_as(paid).float())
+    free = dataclasses.replace(cfg.algo, comm_cost=0.0)
+    assert torch.equal(ppo.shaped_reward(data, env, free), reward)
+    local = TransportEnv(dataclasses.replace(env.cfg, global_comm=False), num_envs=8, seed=0)
+    assert torch.equal(ppo.shaped_reward(data, local, cfg.algo), reward)  # its sends reach no one
+
+
+@pytest.mark.parametrize("method", ["ours", "local"])
+def test_training_logs_how_often_robots_send_and_listen(method):
+    cfg = compose_ppo([f"method={method}", "algo.num_envs=8"])
+    torch.manual_seed(0)
+    env = TransportEnv(cfg.method.env_config(cfg.env), num_envs=8, seed=0)
+    learner = ppo.PPO(cfg.algo, [env], "cpu")
+    learner.start()
+    data = next(learner.cells[0].batches)
+    metrics = learner.cells[0].returns.update(data)
+    learner.close()
+    sends = data.get(("next", "agents", "sends")).float().mean().item()
+    assert metrics["train/sends"] == pytest.approx(sends) and 0 < sends < 1
+    if method == "local":  # no global communication: nobody listens
+        assert metrics["train/listens"] == 0
+    else:
+        assert 0 < metrics["train/listens"] < 1
+
+
 def test_a_clocked_actor_reads_the_stuck_clock_and_loads_for_another_team(tmp_path):
     train(compose_ppo(["algo.stuck_clock=true"]), tmp_path)
     cfg = compose_ppo([])
@@ -262,6 +304,7 @@ def test_structured_action_distribution():
         ("algo.gamma=1.5", "algo.gamma=1.5"),
         ("algo.epochs=0", "algo.epochs=0"),
         ("algo.step_cost=-0.1", "algo.step_cost=-0.1"),
+        ("algo.comm_cost=-1", "algo.comm_cost=-1"),
         ("algo.concentration_scale_end=0", "algo.concentration_scale_end=0"),
         ("algo.es_iterations=2 algo.stuck_clock=true", "algo.es_iterations=0, not 2"),
         ("algo.name=vdn", "algo.name='vdn'"),

@@ -16,6 +16,7 @@ Each iteration, as in the algorithm box of Yu et al. (2022):
 
 ``algo.step_cost`` [ours] subtracts a constant from every reward the learner sees (after the
 unshaped returns are logged): the shaped return prices each step before the last delivery.
+``algo.comm_cost`` [ours] subtracts a constant per robot that sent and per robot that listened.
 
 With ``algo.extra_cells`` the run trains on several cells (team sizes) at once [ours]: each
 cell has its own scenarios, collector, value network and loss; the actor's parameters are one
@@ -182,9 +183,8 @@ class PPO:
         flats = []
         for cell, data in zip(self.cells, batches):
             cell.loss.entropy_coeff.fill_(entropy_coef)
-            if algo.step_cost:
-                reward = data.get(("next", *cell.env.reward_key))
-                data.set(("next", *cell.env.reward_key), reward - algo.step_cost)
+            if algo.step_cost or algo.comm_cost:
+                data.set(("next", *cell.env.reward_key), shaped_reward(data, cell.env, algo))
             with torch.no_grad():
                 cell.loss.value_estimator(
                     data,
@@ -257,3 +257,16 @@ class PPO:
         self.optimiser.load_state_dict(state["optimiser"])
         self.frames = state["frames"]
         self.actor_args["concentration_scale"].fill_(self.algo.concentration_scale_at(self.frames))
+
+
+def shaped_reward(data, env: TransportEnv, algo: PPOConfig) -> torch.Tensor:
+    """The reward the learner trains on: the env's, less ``step_cost`` every step and
+    ``comm_cost`` for every send and every listen of the step's robots (the team pays for each).
+    A variant without global communication pays nothing: its sends reach no one."""
+    reward = data.get(("next", *env.reward_key)) - algo.step_cost
+    if algo.comm_cost and env.cfg.global_comm:
+        sends = data.get(("next", "agents", "sends")).to(reward.dtype)  # [*B, N, 1]
+        listens = data.get(("next", "agents", "listens")).to(reward.dtype)
+        events = (sends + listens).sum(-2, keepdim=True)  # [*B, 1, 1], shared by the team
+        reward = reward - algo.comm_cost * events
+    return reward

@@ -9,14 +9,20 @@ from tensordict import TensorDictBase
 
 class EpisodeReturns:
     """Running R1 and R2 of each scenario across collected batches, and the mean R1, R2,
-    delivered fraction and success of the episodes that end in a batch."""
+    delivered fraction and success of the episodes that end in a batch; and how often robots
+    communicate in it."""
 
     def __init__(self, num_envs: int, device) -> None:
         self.sums = torch.zeros(num_envs, 2, device=device)  # running R1, R2
 
     def update(self, data: TensorDictBase) -> dict[str, float]:
-        """``data`` [num_envs, T]; returns ``train/R1`` etc. and ``train/episodes`` (the number
-        that ended), or ``{}`` when none ended."""
+        """``data`` [num_envs, T]; returns ``train/sends`` and ``train/listens`` (the fraction
+        of the batch's robot-periods with d_i = 1, σ_i = 1), and ``train/R1`` etc. and
+        ``train/episodes`` (the number that ended) when any ended."""
+        talk = {
+            f"train/{name}": data.get(("next", "agents", name)).float().mean().item()
+            for name in ("sends", "listens")
+        }
         r1 = data.get(("next", "info", "r1")).squeeze(-1)  # [B, T]
         r2 = data.get(("next", "info", "r2")).squeeze(-1)
         done = data.get(("next", "done")).squeeze(-1)
@@ -35,10 +41,10 @@ class EpisodeReturns:
                 ended["success"].append(terminated[finished, t].float())
                 self.sums[finished] = 0.0
         if not ended["R1"]:
-            return {}
+            return talk
         stats = {f"train/{k}": torch.cat(v).mean().item() for k, v in ended.items()}
         stats["train/episodes"] = float(sum(len(v) for v in ended["R1"]))
-        return stats
+        return {**stats, **talk}
 
     def state_dict(self) -> dict:
         return {"sums": self.sums.clone()}
