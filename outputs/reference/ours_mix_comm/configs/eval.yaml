@@ -192,6 +192,8 @@ seed: 0
 train_seeds:
 - 0
 - 1
+- 2
+- 3
 checkpoint_dir: outputs/reference/ours_mix_comm/checkpoints
 run_checkpoint: best
 device: cpu

@@ -1,0 +1,90 @@
+env:
+  n_robots: 3
+  n_objects: 6
+  n_neighbours: 2
+  heavy_prob: 0.5
+  light_mass: 1.0
+  heavy_mass: 3.0
+  capacity: 1.0
+  arena_low: 2.0
+  arena_high: 8.0
+  goal_center:
+  - 5.0
+  - 5.0
+  goal_radius: 4.0
+  robot_speed: 0.25
+  object_speed: 0.25
+  contact_radius: 0.2
+  delivery_tolerance: 0.05
+  period: 1.0
+  substeps: 10
+  horizon: 150
+  k_phi: 0.2
+  motion_weight: 0.25
+  global_comm: true
+  observe_priorities: true
+  priority_dynamics: true
+  action_mode: priority
+  compile_kernels: false
+  fused_kernel: true
+method:
+  name: ours_mix
+  policy: learned
+  global_comm: true
+  observe_priorities: true
+  priority_dynamics: true
+  stuck_threshold: 1.0
+algo:
+  es_iterations: 0
+  es_frames: 0
+  es_pairs: 6
+  es_sigma: 0.003
+  es_lr: 0.0005
+  es_trials: 300
+  es_failure_time: 1500.0
+  es_eval_every: 5
+  name: mappo
+  num_envs: 256
+  rollout_steps: 64
+  total_frames: 30000000
+  epochs: 4
+  minibatch_size: 4096
+  lr: 0.0003
+  lr_end: 0.0003
+  gamma: 0.99
+  step_cost: 0.0
+  comm_cost: 0.002
+  gae_lambda: 0.95
+  clip_epsilon: 0.2
+  clip_value: true
+  entropy_coef: 0.01
+  entropy_coef_end: 0.001
+  concentration_scale: 1.0
+  concentration_scale_end: 1.0
+  critic_coef: 0.5
+  normalize_advantage: true
+  max_grad_norm: 1.0
+  depth: 4
+  num_cells: 64
+  activation: relu
+  gates: continuous
+  stuck_clock: false
+  critic_state: true
+  extra_cells:
+  - - 6
+    - 10
+seed: 3
+device: cpu
+logger: csv
+eval_every: 2000000
+eval_trials: 1000
+eval_horizon: 600
+eval_seed: 1000003
+eval_action: sample
+eval_concentration_scale: 30.0
+keep_evaluated: true
+checkpoint_every: 1000000
+resume: true
+progress: false
+threads: 1
+matmul_precision: medium
