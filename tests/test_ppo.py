@@ -297,6 +297,30 @@ def test_structured_action_distribution():
     assert torch.isfinite(continuous.log_prob(torch.tensor([0.0, 1.0, 0.5, 0.2]))).all()
 
 
+def test_structured_action_is_torchs_beta_bit_for_bit():
+    """The head's own Beta (no stacking, lgamma and digamma computed once) gives torch's
+    log-density, entropy, mean, samples and gradients exactly, so training is unchanged."""
+    param = torch.randn(512, 3, 8) * 2
+    action = torch.rand(512, 3, 4)
+    action[0, 0, :2] = torch.tensor([0.0, 1.0])  # the clamped edges
+    results = []
+    for reference in (False, True):
+        leaf = param.clone().requires_grad_(True)
+        scale = torch.tensor(3.0)
+        dist = StructuredAction(leaf, n_beta=4, n_bernoulli=0, concentration_scale=scale)
+        if reference:
+            concentration = 3.0 * (1.0 + torch.nn.functional.softplus(leaf))
+            dist.beta = torch.distributions.Beta(concentration[..., :4], concentration[..., 4:])
+        log_prob, entropy = dist.log_prob(action), dist.entropy()
+        weights = torch.linspace(-1, 1, log_prob.numel()).view_as(log_prob)
+        surrogate = ((log_prob - log_prob.detach()).exp() * weights).mean()
+        (surrogate - 0.01 * entropy.mean()).backward()
+        torch.manual_seed(0)
+        results.append((log_prob, entropy, dist.deterministic_sample, dist.sample(), leaf.grad))
+    for ours, torchs in zip(*results, strict=True):
+        assert torch.equal(ours, torchs)
+
+
 @pytest.mark.parametrize(
     "override,match",
     [

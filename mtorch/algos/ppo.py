@@ -198,11 +198,12 @@ class PPO:
         sums: dict[str, float] = {}
         steps = terms = 0
         for _ in range(algo.epochs):
-            orders = [torch.randperm(count, device=flat.device) for flat in flats]
+            # one gather per cell and epoch; the minibatches are then contiguous slices
+            shuffled = [flat[torch.randperm(count, device=flat.device)] for flat in flats]
             for start in range(0, count - size + 1, size):
                 total = 0.0
-                for cell, flat, order in zip(self.cells, flats, orders):
-                    losses = cell.loss(flat[order[start : start + size]])
+                for cell, batch in zip(self.cells, shuffled):
+                    losses = cell.loss(batch[start : start + size])
                     total = total + (
                         losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
                     )

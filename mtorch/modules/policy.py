@@ -30,6 +30,95 @@ LOG_PROB = ("agents", "action_log_prob")
 _EDGE = 1e-6  # Beta log-densities are evaluated this far inside [0, 1]
 
 
+class _SpecialValues:
+    """lgamma and digamma of one tensor, each computed at most once: a Beta's log-density, its
+    entropy and their derivatives all use them (torch recomputes digamma in every backward)."""
+
+    def __init__(self, x: torch.Tensor) -> None:
+        self.x = x.detach()
+        self._lgamma = self._digamma = None
+
+    def lgamma(self) -> torch.Tensor:
+        if self._lgamma is None:
+            self._lgamma = torch.lgamma(self.x)
+        return self._lgamma
+
+    def digamma(self) -> torch.Tensor:
+        if self._digamma is None:
+            self._digamma = torch.digamma(self.x)
+        return self._digamma
+
+
+class _Lgamma(torch.autograd.Function):
+    """lgamma(x) given its value; backward ``grad * digamma(x)``, torch's own formula."""
+
+    @staticmethod
+    def forward(ctx, x, value, special):
+        ctx.special = special
+        return value
+
+    @staticmethod
+    def backward(ctx, grad):
+        return grad * ctx.special.digamma(), None, None
+
+
+class _Digamma(torch.autograd.Function):
+    """digamma(x) given its value; backward ``grad * polygamma(1, x)``, torch's own formula."""
+
+    @staticmethod
+    def forward(ctx, x, value):
+        ctx.save_for_backward(x)
+        return value
+
+    @staticmethod
+    def backward(ctx, grad):
+        (x,) = ctx.saved_tensors
+        return grad * torch.polygamma(1, x), None
+
+
+class _Beta:
+    """Independent Betas with concentrations ``a`` (of x) and ``b`` (of 1 − x): torch's
+    ``Beta`` term for term, so values and gradients are the same bit for bit (tested), without
+    its stacking of (a, b) and with each lgamma and digamma computed once."""
+
+    def __init__(self, a: torch.Tensor, b: torch.Tensor) -> None:
+        self.a, self.b = a.contiguous(), b.contiguous()  # the special functions' fast path
+        with torch.no_grad():
+            self._special = [_SpecialValues(t) for t in (self.a, self.b, self.a + self.b)]
+
+    def _lgamma(self, index: int, x: torch.Tensor) -> torch.Tensor:
+        special = self._special[index]
+        return _Lgamma.apply(x, special.lgamma(), special)
+
+    def _digamma(self, index: int, x: torch.Tensor) -> torch.Tensor:
+        return _Digamma.apply(x, self._special[index].digamma())
+
+    # The ops below are created in the order of torch's Dirichlet.log_prob and .entropy: the
+    # autograd engine then sums the gradient contributions to a and b in the same order.
+    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
+        a, b = self.a, self.b
+        heads = torch.xlogy(a - 1.0, x) + torch.xlogy(b - 1.0, 1.0 - x)
+        return (heads + self._lgamma(2, a + b)) - (self._lgamma(0, a) + self._lgamma(1, b))
+
+    def entropy(self) -> torch.Tensor:
+        a, b = self.a, self.b
+        total = a + b
+        return (
+            (self._lgamma(0, a) + self._lgamma(1, b))
+            - self._lgamma(2, total)
+            - (2 - total) * self._digamma(2, total)
+            - ((a - 1.0) * self._digamma(0, a) + (b - 1.0) * self._digamma(1, b))
+        )
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return self.a / (self.a + self.b)
+
+    def sample(self, sample_shape: tuple[int, ...] = ()) -> torch.Tensor:
+        # torch's sampler, the same draws
+        return D.Beta(self.a, self.b, validate_args=False).sample(sample_shape)
+
+
 class StructuredAction(D.Distribution):
     """Independent Beta references (and Beta or Bernoulli gates) over the last axis of the action.
 
@@ -53,7 +142,7 @@ class StructuredAction(D.Distribution):
         concentration = concentration_scale * (
             1.0 + nn.functional.softplus(param[..., : 2 * n_beta])
         )
-        self.beta = D.Beta(concentration[..., :n_beta], concentration[..., n_beta:])
+        self.beta = _Beta(concentration[..., :n_beta], concentration[..., n_beta:])
         self.gate = D.Bernoulli(logits=param[..., 2 * n_beta :]) if n_bernoulli else None
         self.n_beta = n_beta
         super().__init__(param.shape[:-1], validate_args=False)
