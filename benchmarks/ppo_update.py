@@ -14,11 +14,17 @@ square ``mm`` on the same threads (what the cores can do), and the update time o
     python benchmarks/ppo_update.py --threads 2 --recompile-limit 64   # no fallback to eager
     python benchmarks/ppo_update.py --threads 1 --no-compile
     python benchmarks/ppo_update.py --threads 2 --no-compile matmul_precision=medium   # oneDNN
+    python benchmarks/ppo_update.py --threads 2 --no-compile --torch-beta   # torch's Beta beside
+
+``--torch-beta`` also times each round with ``torch.distributions.Beta`` in the policy head
+instead of its own (mtorch/modules/policy.py), alternating in this one process, and checks that
+both give the same loss and gradients bit for bit.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import torch
@@ -39,6 +45,11 @@ def main() -> None:
         type=int,
         default=None,
         help="dynamo's recompile limit (default: torch's, after which it falls back to eager)",
+    )
+    parser.add_argument(
+        "--torch-beta",
+        action="store_true",
+        help="also time torch's Beta distribution in the head, alternating with its own",
     )
     parser.add_argument(
         "overrides", nargs="*", help="config overrides, e.g. algo.minibatch_size=1024"
@@ -101,8 +112,15 @@ def main() -> None:
         for _ in range(10):  # dynamo recompiles a few times before it settles
             compiled(minibatch)
         print(f"compile (first 11 calls) {time.perf_counter() - start:8.1f} s   same loss: {same}")
+    if args.torch_beta:
+        print(
+            f"torch's Beta in the head, the same loss and gradients: {same_with_torch_beta(step, minibatch, learner.parameters)}"
+        )
     for index in range(args.rounds):
         line = f"round {index}: eager {timed(step):7.1f} ms/step"
+        if args.torch_beta:
+            with torch_beta():
+                line += f"   eager, torch's Beta {timed(step):7.1f} ms/step"
         if compiled is not None:
             line += f"   compiled {timed(compiled):7.1f} ms/step"
         print(line)
@@ -130,6 +148,31 @@ def main() -> None:
 
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::bmm")
+
+
+@contextlib.contextmanager
+def torch_beta():
+    """Within: the policy head draws and scores with ``torch.distributions.Beta``."""
+    from mtorch.modules import policy
+
+    own = policy._Beta
+    policy._Beta = lambda a, b: torch.distributions.Beta(a, b)
+    try:
+        yield
+    finally:
+        policy._Beta = own
+
+
+def same_with_torch_beta(step, minibatch, parameters) -> bool:
+    """Whether the step's loss and gradients with torch's Beta equal the head's, bit for bit."""
+    results = []
+    for context in (contextlib.nullcontext, torch_beta):
+        for p in parameters:
+            p.grad = None
+        with context():
+            loss = step(minibatch)
+        results.append([loss, *(p.grad.clone() for p in parameters)])
+    return all(torch.equal(a, b) for a, b in zip(*results, strict=True))
 
 
 def precision_difference(loss, minibatch, parameters, cfg) -> float:
