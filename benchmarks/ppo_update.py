@@ -113,9 +113,8 @@ def main() -> None:
             compiled(minibatch)
         print(f"compile (first 11 calls) {time.perf_counter() - start:8.1f} s   same loss: {same}")
     if args.torch_beta:
-        print(
-            f"torch's Beta in the head, the same loss and gradients: {same_with_torch_beta(step, minibatch, learner.parameters)}"
-        )
+        same = same_with_torch_beta(step, minibatch, learner.parameters)
+        print(f"torch's Beta in the head, the same loss and gradients: {same}")
     for index in range(args.rounds):
         line = f"round {index}: eager {timed(step):7.1f} ms/step"
         if args.torch_beta:
@@ -156,7 +155,7 @@ def torch_beta():
     from mtorch.modules import policy
 
     own = policy._Beta
-    policy._Beta = lambda a, b: torch.distributions.Beta(a, b)
+    policy._Beta = torch.distributions.Beta
     try:
         yield
     finally:
