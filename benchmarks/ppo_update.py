@@ -113,7 +113,7 @@ def main() -> None:
             compiled(minibatch)
         print(f"compile (first 11 calls) {time.perf_counter() - start:8.1f} s   same loss: {same}")
     if args.torch_beta:
-        same = same_with_torch_beta(step, minibatch, learner.parameters)
+        same = same_with_torch_beta(cell.loss, minibatch, learner.parameters)
         print(f"torch's Beta in the head, the same loss and gradients: {same}")
     for index in range(args.rounds):
         line = f"round {index}: eager {timed(step):7.1f} ms/step"
@@ -162,30 +162,28 @@ def torch_beta():
         policy._Beta = own
 
 
-def same_with_torch_beta(step, minibatch, parameters) -> bool:
+def loss_and_gradients(loss, minibatch, parameters) -> list[torch.Tensor]:
+    """The step's total loss on ``minibatch`` and its gradients with respect to ``parameters``."""
+    losses = loss(minibatch)
+    total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+    return [total.detach(), *torch.autograd.grad(total, parameters)]
+
+
+def same_with_torch_beta(loss, minibatch, parameters) -> bool:
     """Whether the step's loss and gradients with torch's Beta equal the head's, bit for bit."""
-    results = []
-    for context in (contextlib.nullcontext, torch_beta):
-        for p in parameters:
-            p.grad = None
-        with context():
-            loss = step(minibatch)
-        results.append([loss, *(p.grad.clone() for p in parameters)])
-    return all(torch.equal(a, b) for a, b in zip(*results, strict=True))
+    ours = loss_and_gradients(loss, minibatch, parameters)
+    with torch_beta():
+        torchs = loss_and_gradients(loss, minibatch, parameters)
+    return all(torch.equal(a, b) for a, b in zip(ours, torchs, strict=True))
 
 
 def precision_difference(loss, minibatch, parameters, cfg) -> float:
     """The largest difference between the loss and gradients at ``cfg.matmul_precision`` and at
     ``highest``, relative to each tensor's largest absolute value."""
-
-    def loss_and_gradients(precision: str) -> list[torch.Tensor]:
-        torch.set_float32_matmul_precision(precision)
-        losses = loss(minibatch)
-        total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
-        return [total.detach(), *torch.autograd.grad(total, parameters)]
-
-    reference = loss_and_gradients("highest")
-    ours = loss_and_gradients(cfg.matmul_precision)  # the precision of the timed steps again
+    torch.set_float32_matmul_precision("highest")
+    reference = loss_and_gradients(loss, minibatch, parameters)
+    torch.set_float32_matmul_precision(cfg.matmul_precision)  # that of the timed steps again
+    ours = loss_and_gradients(loss, minibatch, parameters)
     return max(
         ((a - b).abs().max() / a.abs().max().clamp_min(1e-12)).item()
         for a, b in zip(reference, ours, strict=True)
