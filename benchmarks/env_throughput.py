@@ -13,7 +13,8 @@ num_envs = 8192, (N, M) = (6, 10), measured side by side in the same run.
 
 ``--baseline-rev REV`` checks REV out into a temporary ``git worktree`` and measures it in a
 subprocess whose ``PYTHONPATH`` puts that checkout first, alternating rounds with the current
-code (also in a subprocess), so both see the same machine load; the worktree is removed after.
+code (also in a subprocess), so both see the same machine load; it prints the ratio of the two
+medians (the target's verdict) and each round's ratio; the worktree is removed after.
 ``--scaling PATH`` measures throughput and peak memory against num_envs (1 … 32768) at (6, 10)
 and against (N, M) up to (24, 48) at 8192 scenarios, each point in a fresh process, and plots
 both to PATH. Actions are drawn once before timing (a pool of ``--pool`` batches, cycled); the
@@ -210,21 +211,24 @@ def side_by_side(args: argparse.Namespace) -> None:
         for n, m in args.sizes:
             point = (num_envs, n, m)
             for rate in ("robot_steps_per_s", "robot_steps_per_cpu_s"):
-                base, now = (_median(results[name], point, rate) for name in results)
+                olds, news = (_rates(results[name], point, rate) for name in results)
+                base, now = statistics.median(olds), statistics.median(news)
                 verdict = ""
                 if point == (TARGET_NUM_ENVS, 6, 10):
                     met = "MET" if now >= TARGET_RATIO * base else "NOT met"
                     verdict = f"  target {TARGET_RATIO}x: {met}"
+                # each round's pair ran back to back: how far the host moved the ratio
+                pairs = ", ".join(f"{b / a:.2f}" for a, b in zip(olds, news, strict=True))
                 print(
                     f"  num_envs={num_envs} (N, M)=({n}, {m}) {rate}: {args.baseline_rev} "
                     f"{base:,.0f}, current {now:,.0f}, ratio {now / base:.2f}x{verdict}"
+                    f"  (per round {pairs})"
                 )
 
 
-def _median(results: list[dict], point: tuple[int, int, int], rate: str) -> float:
-    """Median of ``rate`` over the results measured at (num_envs, N, M) = ``point``."""
-    rates = [r[rate] for r in results if (r["num_envs"], r["n_robots"], r["n_objects"]) == point]
-    return statistics.median(rates)
+def _rates(results: list[dict], point: tuple[int, int, int], rate: str) -> list[float]:
+    """``rate`` of each result measured at (num_envs, N, M) = ``point``, in order."""
+    return [r[rate] for r in results if (r["num_envs"], r["n_robots"], r["n_objects"]) == point]
 
 
 def scaling(args: argparse.Namespace) -> None:
