@@ -1,13 +1,17 @@
-"""The whole environment step as one numba kernel per scenario (``env.fused_kernel=true``).
+"""The whole environment step as one numba kernel (``env.fused_kernel=true``).
 
 :func:`~mtorch.envs.transport.transition` followed by :func:`~mtorch.envs.transport.observe`
 streams every ``[B, N, M]`` array through memory once per operation, about 600 operations a
-step (docs/speed.md). Here one compiled loop over the scenarios, run in parallel threads, does a
-scenario's whole period (gates, the priority sub-steps, the selection, the physics sub-steps, the
-bookkeeping and the next observation) while its few hundred numbers stay in cache. It computes
-the same formulas in the same float32 arithmetic as the torch kernels, but sums in another order
-and rounds its lengths once in float64, so results agree to float tolerance, not bit for bit
-(tests/test_env.py compares the two). CPU only; numba compiles it once and caches it on disk.
+step (docs/speed.md). Here one compiled kernel, run in parallel threads over chunks of
+``CHUNK`` scenarios, does a chunk's whole period (gates, the priority sub-steps, the selection,
+the physics sub-steps, the bookkeeping and the next observation) while its numbers stay in
+cache. Inside a chunk every array is laid out scenario-last (``[..., CHUNK]``) and every
+innermost loop runs over the chunk's scenarios without a branch, so that the compiler turns it
+into vector instructions: each scenario's arithmetic is the same as the scalar one's, choices
+are selects. It computes the same formulas in the same float32 arithmetic as the torch kernels,
+but sums in another order and rounds its lengths once in float64, so results agree to float
+tolerance, not bit for bit (tests/test_env.py compares the two). CPU only; numba compiles it
+once and caches it on disk.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 
 F32 = np.float32
 CHUNK = 64
-"""Scenarios per parallel task: its scratch is allocated once for all of them."""
+"""Scenarios per parallel task, the innermost (vector) dimension of its scratch arrays."""
+INF = F32(np.inf)
 
 
 @njit(cache=True, error_model="numpy")
@@ -39,83 +44,102 @@ def _length(x, y):
 
 
 @njit(cache=True, error_model="numpy")
-def _unit(x):
-    """x clipped to [0, 1], as the env clips priority actions."""
+def _clip(x):
+    """x clipped to [0, 1], as the env clips priority actions and priorities."""
     return min(max(x, F32(0)), F32(1))
 
 
 @njit(cache=True, error_model="numpy")
-def _k_smallest(distance, k, index, valid):
-    """k passes of a first-index minimum over ``distance`` (destroyed): index, valid [k]."""
-    for slot in range(k):
-        best, arg = np.inf, 0
-        for q in range(distance.shape[0]):
-            if distance[q] < best:
-                best, arg = distance[q], q
-        if best < np.inf:
-            index[slot], valid[slot] = arg, True
-            distance[arg] = np.inf
-        else:
-            index[slot], valid[slot] = 0, False
+def _load(lo, w, source, target):
+    """target[d, x, c] = source[lo + c, x, d]: a chunk of [B, X, 2] positions, scenario-last."""
+    for c in range(w):
+        for x in range(source.shape[1]):
+            target[0, x, c], target[1, x, c] = source[lo + c, x, 0], source[lo + c, x, 1]
 
 
 @njit(cache=True, error_model="numpy")
-def _observe_one(
-    b,
-    robot_pos,
-    object_pos,
-    object_vel,
+def _k_smallest(w, distance, index, valid, best):
+    """k passes of a first-index minimum over ``distance`` [Q, CHUNK] (destroyed) in each of
+    the first w scenarios: index, valid [k, CHUNK]; best [CHUNK] scratch."""
+    for slot in range(index.shape[0]):
+        for c in range(w):
+            best[c], index[slot, c] = INF, 0
+        for q in range(distance.shape[0]):
+            for c in range(w):
+                smaller = distance[q, c] < best[c]
+                best[c] = distance[q, c] if smaller else best[c]
+                index[slot, c] = q if smaller else index[slot, c]
+        for c in range(w):
+            valid[slot, c] = best[c] < INF
+        for q in range(distance.shape[0]):
+            for c in range(w):
+                distance[q, c] = INF if q == index[slot, c] else distance[q, c]
+
+
+@njit(cache=True, error_model="numpy")
+def _observe_chunk(
+    lo,
+    w,
+    robot,
+    objects,
+    velocity,
     goals,
-    phi,
+    p,
     object_index,
     object_valid,
     observe_priorities,
     robot_index,
     robot_valid,
     distance,
+    best,
     out,
 ):
-    """Robot observations of scenario ``b`` into ``out[b]`` ([N, obs_dim]), the layout of
-    :func:`~mtorch.envs.transport.observe`; robot_index, robot_valid [K], distance [N] scratch."""
-    n, k = robot_pos.shape[1], object_index.shape[2]
+    """Robot observations of scenarios lo … lo + w - 1 into ``out`` ([B, N, obs_dim]), the
+    layout of :func:`~mtorch.envs.transport.observe`, from a chunk's scenario-last arrays:
+    robot [2, N, C], objects and velocity [2, M, C], p [N, M, C], object_index and object_valid
+    [N, K, C]; robot_index, robot_valid [K, C], distance [N, C], best [C] scratch."""
+    n, k = robot.shape[1], object_index.shape[1]
+    zero, one = F32(0), F32(1)
     for i in range(n):
-        xi, yi = robot_pos[b, i, 0], robot_pos[b, i, 1]
         for j in range(n):
-            dx, dy = robot_pos[b, j, 0] - xi, robot_pos[b, j, 1] - yi
-            distance[j] = np.inf if j == i else dx * dx + dy * dy
-        _k_smallest(distance[:n], k, robot_index, robot_valid)
-        o = out[b, i]
-        o[0], o[1] = xi, yi
-        c = 2
-        if observe_priorities:
-            for s in range(k):
-                o[c + s] = phi[b, i, object_index[b, i, s]] if object_valid[b, i, s] else F32(0)
-            c += k
-        for s in range(k):
-            ok = robot_valid[s]
-            j = robot_index[s]
-            o[c + 2 * s] = robot_pos[b, j, 0] - xi if ok else F32(0)
-            o[c + 2 * s + 1] = robot_pos[b, j, 1] - yi if ok else F32(0)
-        c += 2 * k
-        if observe_priorities:
-            for r in range(k):
+            for c in range(w):
+                dx, dy = robot[0, j, c] - robot[0, i, c], robot[1, j, c] - robot[1, i, c]
+                distance[j, c] = INF if j == i else dx * dx + dy * dy
+        _k_smallest(w, distance, robot_index, robot_valid, best)
+        for c in range(w):
+            o = out[lo + c, i]
+            xi, yi = robot[0, i, c], robot[1, i, c]
+            o[0], o[1] = xi, yi
+            f = 2
+            if observe_priorities:
                 for s in range(k):
-                    ok = robot_valid[r] and object_valid[b, i, s]
-                    j, obj = robot_index[r], object_index[b, i, s]
-                    o[c + r * k + s] = phi[b, j, obj] if ok else F32(0)
-            c += k * k
-        for s in range(k):
-            o[c + s] = F32(1) if robot_valid[s] else F32(0)
-        c += k
-        for s in range(k):
-            ok, obj = object_valid[b, i, s], object_index[b, i, s]
-            o[c + 2 * s] = object_pos[b, obj, 0] - xi if ok else F32(0)
-            o[c + 2 * s + 1] = object_pos[b, obj, 1] - yi if ok else F32(0)
-            o[c + 2 * k + 2 * s] = object_vel[b, obj, 0] if ok else F32(0)
-            o[c + 2 * k + 2 * s + 1] = object_vel[b, obj, 1] if ok else F32(0)
-            o[c + 4 * k + 2 * s] = goals[obj, 0] - xi if ok else F32(0)
-            o[c + 4 * k + 2 * s + 1] = goals[obj, 1] - yi if ok else F32(0)
-            o[c + 6 * k + s] = F32(1) if ok else F32(0)
+                    ok, obj = object_valid[i, s, c], object_index[i, s, c]
+                    o[f + s] = p[i, obj, c] if ok else zero
+                f += k
+            for s in range(k):
+                ok, j = robot_valid[s, c], robot_index[s, c]
+                o[f + 2 * s] = robot[0, j, c] - xi if ok else zero
+                o[f + 2 * s + 1] = robot[1, j, c] - yi if ok else zero
+            f += 2 * k
+            if observe_priorities:
+                for r in range(k):
+                    j = robot_index[r, c]
+                    for s in range(k):
+                        ok = robot_valid[r, c] and object_valid[i, s, c]
+                        o[f + r * k + s] = p[j, object_index[i, s, c], c] if ok else zero
+                f += k * k
+            for s in range(k):
+                o[f + s] = one if robot_valid[s, c] else zero
+            f += k
+            for s in range(k):
+                ok, obj = object_valid[i, s, c], object_index[i, s, c]
+                o[f + 2 * s] = objects[0, obj, c] - xi if ok else zero
+                o[f + 2 * s + 1] = objects[1, obj, c] - yi if ok else zero
+                o[f + 2 * k + 2 * s] = velocity[0, obj, c] if ok else zero
+                o[f + 2 * k + 2 * s + 1] = velocity[1, obj, c] if ok else zero
+                o[f + 4 * k + 2 * s] = goals[obj, 0] - xi if ok else zero
+                o[f + 4 * k + 2 * s + 1] = goals[obj, 1] - yi if ok else zero
+                o[f + 6 * k + s] = one if ok else zero
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -130,25 +154,41 @@ def _observe(
     observe_priorities,
     out,
 ):
-    b_all, n, k = robot_pos.shape[0], robot_pos.shape[1], object_index.shape[2]
+    b_all, n, m = phi.shape
+    k = object_index.shape[2]
     for chunk in prange((b_all + CHUNK - 1) // CHUNK):
-        rows, flags, distance = np.empty(k, np.int64), np.empty(k, np.bool_), np.empty(n, F32)
-        for b in range(chunk * CHUNK, min(b_all, (chunk + 1) * CHUNK)):
-            _observe_one(
-                b,
-                robot_pos,
-                object_pos,
-                object_vel,
-                goals,
-                phi,
-                object_index,
-                object_valid,
-                observe_priorities,
-                rows,
-                flags,
-                distance,
-                out,
-            )
+        lo = chunk * CHUNK
+        w = min(b_all - lo, CHUNK)
+        robot, objects = np.empty((2, n, CHUNK), F32), np.empty((2, m, CHUNK), F32)
+        velocity, p = np.empty((2, m, CHUNK), F32), np.empty((n, m, CHUNK), F32)
+        index, valid = np.empty((n, k, CHUNK), np.int64), np.empty((n, k, CHUNK), np.bool_)
+        _load(lo, w, robot_pos, robot)
+        _load(lo, w, object_pos, objects)
+        _load(lo, w, object_vel, velocity)
+        for c in range(w):
+            for i in range(n):
+                for l in range(m):
+                    p[i, l, c] = phi[lo + c, i, l]
+                for s in range(k):
+                    index[i, s, c] = object_index[lo + c, i, s]
+                    valid[i, s, c] = object_valid[lo + c, i, s]
+        _observe_chunk(
+            lo,
+            w,
+            robot,
+            objects,
+            velocity,
+            goals,
+            p,
+            index,
+            valid,
+            observe_priorities,
+            np.empty((k, CHUNK), np.int64),
+            np.empty((k, CHUNK), np.bool_),
+            np.empty((n, CHUNK), F32),
+            np.empty(CHUNK, F32),
+            out,
+        )
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -202,182 +242,217 @@ def _step(
 ):
     b_all, n, m = phi.shape
     k = object_index.shape[2]
+    zero, one = F32(0), F32(1)
     for chunk in prange((b_all + CHUNK - 1) // CHUNK):
-        # scratch of one scenario (a few hundred bytes), allocated once per chunk
-        keep, drive = np.empty((n, k), np.float32), np.empty((n, k), np.float32)
-        keep_row, old = np.empty(n, np.float32), np.empty(k, np.float32)
-        sender = np.empty(n, np.int64)
-        listen = np.empty(n, np.float32)
-        hears = np.empty(n, np.bool_)
-        broadcast = np.empty(m, np.float32)
-        tx, ty = np.empty(n, np.float32), np.empty(n, np.float32)
-        goal_distance = np.empty(m, np.float32)
-        crew = np.empty(m, np.float32)
-        move_x, move_y = np.empty(m, np.float32), np.empty(m, np.float32)
-        distance = np.empty(max(n, m), np.float32)
-        rows = np.empty(k, np.int64)
-        flags = np.empty(k, np.bool_)
-        for b in range(chunk * CHUNK, min(b_all, (chunk + 1) * CHUNK)):
-            p = new_phi[b]
-            for i in range(n):  # (explicit loops: numba's slice copies are slower)
+        lo = chunk * CHUNK
+        w = min(b_all - lo, CHUNK)
+        # the chunk's state, scenario-last
+        robot, target = np.empty((2, n, CHUNK), F32), np.empty((2, n, CHUNK), F32)
+        start, objects = np.empty((2, m, CHUNK), F32), np.empty((2, m, CHUNK), F32)
+        velocity, move = np.empty((2, m, CHUNK), F32), np.empty((2, m, CHUNK), F32)
+        p = np.empty((n, m, CHUNK), F32)
+        index, valid = np.empty((n, k, CHUNK), np.int64), np.empty((n, k, CHUNK), np.bool_)
+        sel = np.empty((n, CHUNK), np.int64)
+        done, was_done = np.empty((m, CHUNK), np.bool_), np.empty((m, CHUNK), np.bool_)
+        needed = np.empty((m, CHUNK), F32)  # robots an object needs: mass / capacity
+        # scratch
+        send, hears = np.empty((n, CHUNK), np.bool_), np.empty((n, CHUNK), np.bool_)
+        listen, keep_row = np.empty((n, CHUNK), F32), np.empty((n, CHUNK), F32)
+        keep, drive = np.empty((n, k, CHUNK), F32), np.empty((n, k, CHUNK), F32)
+        broadcast, row = np.empty((m, CHUNK), F32), np.empty(CHUNK, F32)
+        goal_distance, crew = np.empty((m, CHUNK), F32), np.empty((m, CHUNK), F32)
+        distance = np.empty((max(n, m), CHUNK), F32)
+        total, count, best = np.empty(CHUNK, F32), np.empty(CHUNK, F32), np.empty(CHUNK, F32)
+        rows, flags = np.empty((k, CHUNK), np.int64), np.empty((k, CHUNK), np.bool_)
+
+        _load(lo, w, robot_pos, robot)
+        _load(lo, w, object_pos, start)
+        for c in range(w):
+            b = lo + c
+            for i in range(n):
+                sel[i, c] = selection[b, i]
                 for l in range(m):
-                    p[i, l] = phi[b, i, l]
-            if priority_mode:
-                # gates: d_i, σ_i, both closed while i's selected object moves
-                d_sum, senders = F32(0), 0
-                for i in range(n):
-                    idle = not moved[b, selection[b, i]]
-                    sends[b, i] = _unit(action[b, i, k]) > 0.5 and idle
-                    listens[b, i] = _unit(action[b, i, k + 1]) > 0.5 and idle and global_comm
-                    if sends[b, i]:
-                        sender[senders] = i
-                        senders += 1
-                        d_sum += F32(1)
-                    listen[i] = gain if listens[b, i] else F32(0)
-                # one Euler sub-step is φ ← keep·φ + drive + listen·Σ_j d_j φ_j, where keep and
-                # drive differ from keep_row and 0 only at i's K objects (kept per slot), and
-                # without the dynamics φ jumps to c there instead
-                hearing = False
-                for i in range(n):
-                    keep_row[i] = F32(1) - listen[i] * d_sum
-                    hears[i] = listens[b, i] and d_sum > 0
-                    hearing = hearing or hears[i]
-                    for s in range(k):
-                        if object_valid[b, i, s]:
-                            c = _unit(action[b, i, s])
-                            if priority_dynamics:
-                                keep[i, s] = F32(1) - gain - listen[i] * d_sum
-                                drive[i, s] = gain * c
-                            else:
-                                p[i, object_index[b, i, s]] = c
-                # Only a robot that hears a broadcast (it listens and someone sends) updates its
-                # whole row; the others' priorities change only at their K objects, and only
-                # with the dynamics: elsewhere keep = 1 and drive = 0 leave them bit for bit.
-                for _ in range(substeps):
-                    if hearing:
-                        for l in range(m):
-                            total = F32(0)
-                            for j in range(senders):
-                                total += p[sender[j], l]
-                            broadcast[l] = total
-                    for i in range(n):
-                        pulled = priority_dynamics and not hears[i]
-                        if hears[i]:
-                            if priority_dynamics:  # the K objects' own update needs their φ
-                                for s in range(k):
-                                    old[s] = p[i, object_index[b, i, s]]
-                            for l in range(m):
-                                v = keep_row[i] * p[i, l] + listen[i] * broadcast[l]
-                                p[i, l] = min(max(v, F32(0)), F32(1))
-                            pulled = priority_dynamics
-                        for s in range(k):
-                            if pulled and object_valid[b, i, s]:
-                                l = object_index[b, i, s]
-                                v = drive[i, s] + keep[i, s] * (old[s] if hears[i] else p[i, l])
-                                if hears[i]:
-                                    v += listen[i] * broadcast[l]
-                                p[i, l] = min(max(v, F32(0)), F32(1))
-                # l*_i: the undelivered object of highest priority, ties to the lowest index
-                for i in range(n):
-                    best, arg = F32(-2), 0
-                    for l in range(m):
-                        v = F32(-1) if delivered[b, l] else p[i, l]
-                        if v > best:
-                            best, arg = v, l
-                    new_selection[b, i] = arg
-            else:
-                for i in range(n):
-                    new_selection[b, i] = chosen[b, i]
-                    sends[b, i], listens[b, i] = False, False
-            sel = new_selection[b]
-            # the physics over one period (transport.physics_period)
-            rp, op, done = new_robot_pos[b], new_object_pos[b], new_delivered[b]
-            for i in range(n):
-                rp[i, 0], rp[i, 1] = robot_pos[b, i, 0], robot_pos[b, i, 1]
+                    p[i, l, c] = phi[b, i, l]
+                for s in range(k):
+                    index[i, s, c], valid[i, s, c] = object_index[b, i, s], object_valid[b, i, s]
             for l in range(m):
-                op[l, 0], op[l, 1], done[l] = (
-                    object_pos[b, l, 0],
-                    object_pos[b, l, 1],
-                    delivered[b, l],
-                )
+                objects[0, l, c], objects[1, l, c] = start[0, l, c], start[1, l, c]
+                done[l, c] = was_done[l, c] = delivered[b, l]
+                needed[l, c] = mass[b, l] / capacity - F32(1e-6)
+        if priority_mode:
+            # gates: d_i, σ_i, both closed while i's selected object moves
+            for c in range(w):
+                total[c] = zero  # Σ_j d_j
             for i in range(n):
-                tx[i], ty[i] = op[sel[i], 0], op[sel[i], 1]
+                for c in range(w):
+                    idle = not moved[lo + c, sel[i, c]]
+                    send[i, c] = _clip(action[lo + c, i, k]) > 0.5 and idle
+                    listening = _clip(action[lo + c, i, k + 1]) > 0.5 and idle and global_comm
+                    sends[lo + c, i], listens[lo + c, i] = send[i, c], listening
+                    total[c] = total[c] + one if send[i, c] else total[c]
+                    listen[i, c] = gain if listening else zero
+                    hears[i, c] = listening
+            # one Euler sub-step is φ ← keep·φ + drive + listen·Σ_j d_j φ_j, where keep and
+            # drive differ from keep_row and 0 only at i's K objects; without the dynamics φ
+            # jumps to c there instead. Only a robot that hears a broadcast (it listens and
+            # someone sends) updates its whole row: elsewhere φ stays bit for bit.
+            for i in range(n):
+                for c in range(w):
+                    keep_row[i, c] = one - listen[i, c] * total[c]
+                    hears[i, c] = hears[i, c] and total[c] > 0
+                for s in range(k):
+                    for c in range(w):
+                        keep[i, s, c] = one - gain - listen[i, c] * total[c]
+                        drive[i, s, c] = gain * _clip(action[lo + c, i, s])
+                if not priority_dynamics:
+                    for s in range(k):
+                        for l in range(m):
+                            for c in range(w):
+                                jump = valid[i, s, c] and index[i, s, c] == l
+                                p[i, l, c] = _clip(action[lo + c, i, s]) if jump else p[i, l, c]
             for _ in range(substeps):
                 for l in range(m):
-                    goal_distance[l] = _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1])
-                    if goal_distance[l] < tolerance:
-                        done[l] = True
-                    crew[l] = F32(0)
+                    for c in range(w):
+                        broadcast[l, c] = zero
+                    for j in range(n):
+                        for c in range(w):
+                            broadcast[l, c] += p[j, l, c] if send[j, c] else zero
                 for i in range(n):
-                    distance[i] = _length(tx[i] - rp[i, 0], ty[i] - rp[i, 1])
-                    if distance[i] <= reach:
-                        crew[sel[i]] += F32(1)
-                for l in range(m):
-                    move_x[l], move_y[l] = F32(0), F32(0)
-                    if crew[l] >= mass[b, l] / capacity - F32(1e-6) and not done[l]:
-                        gd = goal_distance[l]
-                        scale = min(gd, object_step) / max(gd, F32(1e-9))
-                        move_x[l] = (goals[l, 0] - op[l, 0]) * scale
-                        move_y[l] = (goals[l, 1] - op[l, 1]) * scale
-                        op[l, 0] += move_x[l]
-                        op[l, 1] += move_y[l]
-                for i in range(n):
-                    carry_x, carry_y = move_x[sel[i]], move_y[sel[i]]
-                    dx, dy = tx[i] - rp[i, 0], ty[i] - rp[i, 1]
-                    tx[i] += carry_x
-                    ty[i] += carry_y
-                    if distance[i] <= reach:  # carried along, or a zero move
-                        rp[i, 0] += carry_x
-                        rp[i, 1] += carry_y
-                    else:
-                        walk = min(max(distance[i] - contact_radius, F32(0)), robot_step)
-                        walk = walk / max(distance[i], F32(1e-9))
-                        rp[i, 0] += dx * walk
-                        rp[i, 1] += dy * walk
-            # bookkeeping (transport.transition)
-            newly, speed, moving_count = 0, F32(0), 0
-            for l in range(m):
-                if _length(goals[l, 0] - op[l, 0], goals[l, 1] - op[l, 1]) < tolerance:
-                    done[l] = True
-                vx = (op[l, 0] - object_pos[b, l, 0]) / period
-                vy = (op[l, 1] - object_pos[b, l, 1]) / period
-                new_vel[b, l, 0], new_vel[b, l, 1] = vx, vy
-                new_moved[b, l] = vx != 0 or vy != 0
-                newly += 1 if done[l] and not delivered[b, l] else 0
-                if new_moved[b, l]:
-                    moving_count += 1
-                    speed += _length(vx, vy)
+                    for l in range(m):
+                        for c in range(w):
+                            pv, h = p[i, l, c], hears[i, c]
+                            mixed = _clip(keep_row[i, c] * pv + listen[i, c] * broadcast[l, c])
+                            row[c] = mixed if h else pv
+                        if priority_dynamics:
+                            for s in range(k):
+                                for c in range(w):
+                                    pv = p[i, l, c]
+                                    v = drive[i, s, c] + keep[i, s, c] * pv
+                                    heard = v + listen[i, c] * broadcast[l, c]
+                                    v = heard if hears[i, c] else v
+                                    pulled = valid[i, s, c] and index[i, s, c] == l
+                                    row[c] = _clip(v) if pulled else row[c]
+                        for c in range(w):
+                            p[i, l, c] = row[c]
+            # l*_i: the undelivered object of highest priority, ties to the lowest index
             for i in range(n):
-                obj = sel[i]
-                at = _length(op[obj, 0] - rp[i, 0], op[obj, 1] - rp[i, 1]) <= reach
-                stuck = at and not new_moved[b, obj] and not done[obj]
-                new_stuck[b, i] = stuck_time[b, i] + period if stuck else F32(0)
+                for c in range(w):
+                    best[c], sel[i, c] = F32(-2), 0
                 for l in range(m):
-                    if done[l]:
-                        p[i, l] = F32(0)
-                        distance[l] = np.inf
-                    else:
-                        dx, dy = op[l, 0] - rp[i, 0], op[l, 1] - rp[i, 1]
-                        distance[l] = dx * dx + dy * dy
-                _k_smallest(distance[:m], k, rows, flags)
+                    for c in range(w):
+                        v = F32(-1) if was_done[l, c] else p[i, l, c]
+                        higher = v > best[c]
+                        best[c] = v if higher else best[c]
+                        sel[i, c] = l if higher else sel[i, c]
+        else:
+            for c in range(w):
+                for i in range(n):
+                    sel[i, c] = chosen[lo + c, i]
+                    sends[lo + c, i], listens[lo + c, i] = False, False
+        # the physics over one period (transport.physics_period)
+        for i in range(n):
+            for c in range(w):
+                target[0, i, c], target[1, i, c] = (
+                    objects[0, sel[i, c], c],
+                    objects[1, sel[i, c], c],
+                )
+        for _ in range(substeps):
+            for l in range(m):
+                for c in range(w):
+                    gd = _length(goals[l, 0] - objects[0, l, c], goals[l, 1] - objects[1, l, c])
+                    goal_distance[l, c] = gd
+                    done[l, c] = done[l, c] or gd < tolerance
+                    crew[l, c] = zero
+            for i in range(n):
+                for c in range(w):
+                    dx, dy = target[0, i, c] - robot[0, i, c], target[1, i, c] - robot[1, i, c]
+                    distance[i, c] = _length(dx, dy)
+                for l in range(m):
+                    for c in range(w):
+                        at = sel[i, c] == l and distance[i, c] <= reach
+                        crew[l, c] += one if at else zero
+            for l in range(m):
+                for c in range(w):
+                    go = crew[l, c] >= needed[l, c] and not done[l, c]
+                    gd = goal_distance[l, c]
+                    scale = min(gd, object_step) / max(gd, F32(1e-9))
+                    for d in range(2):
+                        step = (goals[l, d] - objects[d, l, c]) * scale
+                        move[d, l, c] = step if go else zero
+                        objects[d, l, c] = objects[d, l, c] + step if go else objects[d, l, c]
+            for i in range(n):
+                for c in range(w):
+                    r = distance[i, c]
+                    walk = min(max(r - contact_radius, zero), robot_step) / max(r, F32(1e-9))
+                    for d in range(2):
+                        carry = move[d, sel[i, c], c]
+                        offset = target[d, i, c] - robot[d, i, c]
+                        target[d, i, c] += carry
+                        robot[d, i, c] += carry if r <= reach else offset * walk
+        # bookkeeping (transport.transition)
+        for c in range(w):
+            total[c], count[c], r1[lo + c] = zero, zero, zero  # speed, moving objects
+        for l in range(m):
+            for c in range(w):
+                gd = _length(goals[l, 0] - objects[0, l, c], goals[l, 1] - objects[1, l, c])
+                done[l, c] = done[l, c] or gd < tolerance
+                vx = (objects[0, l, c] - start[0, l, c]) / period
+                vy = (objects[1, l, c] - start[1, l, c]) / period
+                velocity[0, l, c], velocity[1, l, c] = vx, vy
+                moving = vx != 0 or vy != 0
+                new_moved[lo + c, l] = moving
+                r1[lo + c] += one if done[l, c] and not was_done[l, c] else zero
+                count[c] += one if moving else zero
+                total[c] += _length(vx, vy) if moving else zero
+        for i in range(n):
+            for c in range(w):
+                obj = sel[i, c]
+                dx, dy = objects[0, obj, c] - robot[0, i, c], objects[1, obj, c] - robot[1, i, c]
+                stuck = _length(dx, dy) <= reach and not new_moved[lo + c, obj] and not done[obj, c]
+                new_stuck[lo + c, i] = stuck_time[lo + c, i] + period if stuck else zero
+            for l in range(m):
+                for c in range(w):
+                    dx, dy = objects[0, l, c] - robot[0, i, c], objects[1, l, c] - robot[1, i, c]
+                    p[i, l, c] = zero if done[l, c] else p[i, l, c]
+                    distance[l, c] = INF if done[l, c] else dx * dx + dy * dy
+            _k_smallest(w, distance[:m], rows, flags, best)
+            for s in range(k):
+                for c in range(w):
+                    index[i, s, c], valid[i, s, c] = rows[s, c], flags[s, c]
+        for c in range(w):
+            b = lo + c
+            r2[b], n_moving[b] = total[c], count[c]
+            for i in range(n):
+                new_robot_pos[b, i, 0], new_robot_pos[b, i, 1] = robot[0, i, c], robot[1, i, c]
+                new_selection[b, i] = sel[i, c]
+                for l in range(m):
+                    new_phi[b, i, l] = p[i, l, c]
                 for s in range(k):
-                    new_index[b, i, s], new_valid[b, i, s] = rows[s], flags[s]
-            r1[b], r2[b], n_moving[b] = F32(newly), speed, F32(moving_count)
-            _observe_one(
-                b,
-                new_robot_pos,
-                new_object_pos,
-                new_vel,
-                goals,
-                new_phi,
-                new_index,
-                new_valid,
-                observe_priorities,
-                rows,
-                flags,
-                distance,
-                observation,
-            )
+                    new_index[b, i, s], new_valid[b, i, s] = index[i, s, c], valid[i, s, c]
+            for l in range(m):
+                new_object_pos[b, l, 0], new_object_pos[b, l, 1] = (
+                    objects[0, l, c],
+                    objects[1, l, c],
+                )
+                new_vel[b, l, 0], new_vel[b, l, 1] = velocity[0, l, c], velocity[1, l, c]
+                new_delivered[b, l] = done[l, c]
+        _observe_chunk(
+            lo,
+            w,
+            robot,
+            objects,
+            velocity,
+            goals,
+            p,
+            index,
+            valid,
+            observe_priorities,
+            rows,
+            flags,
+            distance[:n],
+            best,
+            observation,
+        )
 
 
 def _threads() -> None:

@@ -117,8 +117,9 @@ class TransportConfig:
     """torch.compile (inductor) the observation kernel, the one kernel it speeds up on CPU
     (docs/speed.md): bit-identical results, a one-off compile per shape; eager if that fails."""
     fused_kernel: bool = False
-    """Run each step as one numba kernel per scenario (mtorch/envs/fused.py), CPU only: the same
-    model to float tolerance (another summation order), several times faster (docs/speed.md)."""
+    """Run each step as one numba kernel, vectorised across scenarios (mtorch/envs/fused.py), CPU
+    only: the same model to float tolerance (another summation order), several times faster
+    (docs/speed.md)."""
 
     def __post_init__(self) -> None:
         for name in _FLOAT_FIELDS:
