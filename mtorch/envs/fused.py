@@ -259,7 +259,7 @@ def _step(
         send, hears = np.empty((n, CHUNK), np.bool_), np.empty((n, CHUNK), np.bool_)
         listen, keep_row = np.empty((n, CHUNK), F32), np.empty((n, CHUNK), F32)
         keep, drive = np.empty((n, k, CHUNK), F32), np.empty((n, k, CHUNK), F32)
-        broadcast, row = np.empty((m, CHUNK), F32), np.empty(CHUNK, F32)
+        broadcast, old = np.empty((m, CHUNK), F32), np.empty((k, CHUNK), F32)
         goal_distance, crew = np.empty((m, CHUNK), F32), np.empty((m, CHUNK), F32)
         distance = np.empty((max(n, m), CHUNK), F32)
         total, count, best = np.empty(CHUNK, F32), np.empty(CHUNK, F32), np.empty(CHUNK, F32)
@@ -306,10 +306,9 @@ def _step(
                         drive[i, s, c] = gain * _clip(action[lo + c, i, s])
                 if not priority_dynamics:
                     for s in range(k):
-                        for l in range(m):
-                            for c in range(w):
-                                jump = valid[i, s, c] and index[i, s, c] == l
-                                p[i, l, c] = _clip(action[lo + c, i, s]) if jump else p[i, l, c]
+                        for c in range(w):
+                            l, jump = index[i, s, c], valid[i, s, c]
+                            p[i, l, c] = _clip(action[lo + c, i, s]) if jump else p[i, l, c]
             for _ in range(substeps):
                 for l in range(m):
                     for c in range(w):
@@ -318,22 +317,22 @@ def _step(
                         for c in range(w):
                             broadcast[l, c] += p[j, l, c] if send[j, c] else zero
                 for i in range(n):
+                    for s in range(k):  # the K objects' own update reads φ before the row's
+                        for c in range(w):
+                            old[s, c] = p[i, index[i, s, c], c]
                     for l in range(m):
                         for c in range(w):
-                            pv, h = p[i, l, c], hears[i, c]
+                            pv = p[i, l, c]
                             mixed = _clip(keep_row[i, c] * pv + listen[i, c] * broadcast[l, c])
-                            row[c] = mixed if h else pv
-                        if priority_dynamics:
-                            for s in range(k):
-                                for c in range(w):
-                                    pv = p[i, l, c]
-                                    v = drive[i, s, c] + keep[i, s, c] * pv
-                                    heard = v + listen[i, c] * broadcast[l, c]
-                                    v = heard if hears[i, c] else v
-                                    pulled = valid[i, s, c] and index[i, s, c] == l
-                                    row[c] = _clip(v) if pulled else row[c]
-                        for c in range(w):
-                            p[i, l, c] = row[c]
+                            p[i, l, c] = mixed if hears[i, c] else pv
+                    if priority_dynamics:
+                        for s in range(k):
+                            for c in range(w):
+                                l = index[i, s, c]
+                                v = drive[i, s, c] + keep[i, s, c] * old[s, c]
+                                heard = v + listen[i, c] * broadcast[l, c]
+                                v = heard if hears[i, c] else v
+                                p[i, l, c] = _clip(v) if valid[i, s, c] else p[i, l, c]
             # l*_i: the undelivered object of highest priority, ties to the lowest index
             for i in range(n):
                 for c in range(w):
@@ -367,10 +366,8 @@ def _step(
                 for c in range(w):
                     dx, dy = target[0, i, c] - robot[0, i, c], target[1, i, c] - robot[1, i, c]
                     distance[i, c] = _length(dx, dy)
-                for l in range(m):
-                    for c in range(w):
-                        at = sel[i, c] == l and distance[i, c] <= reach
-                        crew[l, c] += one if at else zero
+                for c in range(w):  # a scatter: cheaper than N x M selects for large M
+                    crew[sel[i, c], c] += one if distance[i, c] <= reach else zero
             for l in range(m):
                 for c in range(w):
                     go = crew[l, c] >= needed[l, c] and not done[l, c]
