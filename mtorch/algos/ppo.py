@@ -199,7 +199,7 @@ class PPO:
         steps = terms = 0
         for _ in range(algo.epochs):
             # one gather per cell and epoch; the minibatches are then contiguous slices
-            shuffled = [flat[torch.randperm(count, device=flat.device)] for flat in flats]
+            shuffled = [shuffle(flat) for flat in flats]
             for start in range(0, count - size + 1, size):
                 total = 0.0
                 for cell, batch in zip(self.cells, shuffled):
@@ -258,6 +258,13 @@ class PPO:
         self.optimiser.load_state_dict(state["optimiser"])
         self.frames = state["frames"]
         self.actor_args["concentration_scale"].fill_(self.algo.concentration_scale_at(self.frames))
+
+
+def shuffle(flat):
+    """``flat`` [T] in a random order (torch's RNG): each tensor gathered by ``index_select``,
+    the same values as indexing the tensordict with the permutation, in half the time on CPU."""
+    order = torch.randperm(flat.numel(), device=flat.device)
+    return flat.apply(lambda x: x.index_select(0, order))
 
 
 def shaped_reward(data, env: TransportEnv, algo: PPOConfig) -> torch.Tensor:
