@@ -77,27 +77,14 @@ def _k_smallest(w, distance, index, valid, best):
 
 
 @njit(cache=True, error_model="numpy")
-def _observe_chunk(
-    lo,
-    w,
-    robot,
-    objects,
-    velocity,
-    goals,
-    p,
-    object_index,
-    object_valid,
-    observe_priorities,
-    robot_index,
-    robot_valid,
-    distance,
-    best,
-    out,
-):
+def _observe_chunk(lo, w, arrays, goals, observe_priorities, scratch, out):
     """Robot observations of scenarios lo … lo + w - 1 into ``out`` ([B, N, obs_dim]), the
-    layout of :func:`~mtorch.envs.transport.observe`, from a chunk's scenario-last arrays:
-    robot [2, N, C], objects and velocity [2, M, C], p [N, M, C], object_index and object_valid
-    [N, K, C]; robot_index, robot_valid [K, C], distance [N, C], best [C] scratch."""
+    layout of :func:`~mtorch.envs.transport.observe`, from a chunk's scenario-last arrays
+    ``arrays`` = (robot [2, N, C], objects and velocity [2, M, C], p [N, M, C], object_index and
+    object_valid [N, K, C]); ``scratch`` = (robot_index, robot_valid [K, C], distance [N, C],
+    best [C])."""
+    robot, objects, velocity, p, object_index, object_valid = arrays
+    robot_index, robot_valid, distance, best = scratch
     n, k = robot.shape[1], object_index.shape[1]
     zero, one = F32(0), F32(1)
     for i in range(n):
@@ -172,23 +159,14 @@ def _observe(
                 for s in range(k):
                     index[i, s, c] = object_index[lo + c, i, s]
                     valid[i, s, c] = object_valid[lo + c, i, s]
-        _observe_chunk(
-            lo,
-            w,
-            robot,
-            objects,
-            velocity,
-            goals,
-            p,
-            index,
-            valid,
-            observe_priorities,
+        scratch = (
             np.empty((k, CHUNK), np.int64),
             np.empty((k, CHUNK), np.bool_),
             np.empty((n, CHUNK), F32),
             np.empty(CHUNK, F32),
-            out,
         )
+        chunk_arrays = (robot, objects, velocity, p, index, valid)
+        _observe_chunk(lo, w, chunk_arrays, goals, observe_priorities, scratch, out)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -433,23 +411,9 @@ def _step(
                 )
                 new_vel[b, l, 0], new_vel[b, l, 1] = velocity[0, l, c], velocity[1, l, c]
                 new_delivered[b, l] = done[l, c]
-        _observe_chunk(
-            lo,
-            w,
-            robot,
-            objects,
-            velocity,
-            goals,
-            p,
-            index,
-            valid,
-            observe_priorities,
-            rows,
-            flags,
-            distance[:n],
-            best,
-            observation,
-        )
+        chunk_arrays = (robot, objects, velocity, p, index, valid)
+        scratch = (rows, flags, distance[:n], best)
+        _observe_chunk(lo, w, chunk_arrays, goals, observe_priorities, scratch, observation)
 
 
 def _threads() -> None:
