@@ -262,7 +262,8 @@ class PPO:
 
 def shuffle(flat):
     """``flat`` [T] in a random order (torch's RNG): each tensor gathered by ``index_select``,
-    the same values as indexing the tensordict with the permutation, in half the time on CPU."""
+    the same values as indexing the tensordict with the permutation (torch's advanced indexing,
+    slower on CPU)."""
     order = torch.randperm(flat.numel(), device=flat.device)
     return flat.apply(lambda x: x.index_select(0, order))
 
