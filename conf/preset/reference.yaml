@@ -9,7 +9,7 @@ seeds: [0, 1, 2]
 train_overrides:
   - algo.total_frames=5079040
   - eval_trials=200
-  - env.fused_kernel=true  # collection in the fused env: the same model, 35% faster
+  - env.fused_kernel=true  # collection in the fused env: the same model, faster (docs/speed.md)
 eval_overrides:
   - per_trial=true
   - trials=100

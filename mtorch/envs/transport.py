@@ -119,7 +119,8 @@ class TransportConfig:
     fused_kernel: bool = False
     """Run each step as one numba kernel, vectorised across scenarios (mtorch/envs/fused.py), CPU
     only: the same model to float tolerance (another summation order), several times faster
-    (docs/speed.md)."""
+    (docs/speed.md). numba compiles it on first use (about half a minute), then loads it from
+    its disk cache."""
 
     def __post_init__(self) -> None:
         for name in _FLOAT_FIELDS:
