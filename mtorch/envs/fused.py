@@ -58,6 +58,32 @@ def _load(lo, w, source, target):
 
 
 @njit(cache=True, error_model="numpy")
+def _store(lo, w, source, target):
+    """target[lo + c, x, d] = source[d, x, c]: the inverse of :func:`_load`."""
+    for c in range(w):
+        for x in range(source.shape[1]):
+            target[lo + c, x, 0], target[lo + c, x, 1] = source[0, x, c], source[1, x, c]
+
+
+@njit(cache=True, error_model="numpy")
+def _load_rows(lo, w, source, target):
+    """target[x, y, c] = source[lo + c, x, y]: a chunk of [B, X, Y] rows, scenario-last."""
+    for c in range(w):
+        for x in range(source.shape[1]):
+            for y in range(source.shape[2]):
+                target[x, y, c] = source[lo + c, x, y]
+
+
+@njit(cache=True, error_model="numpy")
+def _store_rows(lo, w, source, target):
+    """target[lo + c, x, y] = source[x, y, c]: the inverse of :func:`_load_rows`."""
+    for c in range(w):
+        for x in range(source.shape[0]):
+            for y in range(source.shape[1]):
+                target[lo + c, x, y] = source[x, y, c]
+
+
+@njit(cache=True, error_model="numpy")
 def _k_smallest(w, distance, index, valid, best):
     """k passes of a first-index minimum over ``distance`` [Q, CHUNK] (destroyed) in each of
     the first w scenarios: index, valid [k, CHUNK]; best [CHUNK] scratch."""
@@ -152,13 +178,9 @@ def _observe(
         _load(lo, w, robot_pos, robot)
         _load(lo, w, object_pos, objects)
         _load(lo, w, object_vel, velocity)
-        for c in range(w):
-            for i in range(n):
-                for l in range(m):
-                    p[i, l, c] = phi[lo + c, i, l]
-                for s in range(k):
-                    index[i, s, c] = object_index[lo + c, i, s]
-                    valid[i, s, c] = object_valid[lo + c, i, s]
+        _load_rows(lo, w, phi, p)
+        _load_rows(lo, w, object_index, index)
+        _load_rows(lo, w, object_valid, valid)
         scratch = (
             np.empty((k, CHUNK), np.int64),
             np.empty((k, CHUNK), np.bool_),
@@ -245,14 +267,13 @@ def _step(
 
         _load(lo, w, robot_pos, robot)
         _load(lo, w, object_pos, start)
+        _load_rows(lo, w, phi, p)
+        _load_rows(lo, w, object_index, index)
+        _load_rows(lo, w, object_valid, valid)
         for c in range(w):
             b = lo + c
             for i in range(n):
                 sel[i, c] = selection[b, i]
-                for l in range(m):
-                    p[i, l, c] = phi[b, i, l]
-                for s in range(k):
-                    index[i, s, c], valid[i, s, c] = object_index[b, i, s], object_valid[b, i, s]
             for l in range(m):
                 objects[0, l, c], objects[1, l, c] = start[0, l, c], start[1, l, c]
                 done[l, c] = was_done[l, c] = delivered[b, l]
@@ -390,26 +411,19 @@ def _step(
                     dx, dy = objects[0, l, c] - robot[0, i, c], objects[1, l, c] - robot[1, i, c]
                     p[i, l, c] = zero if done[l, c] else p[i, l, c]
                     distance[l, c] = INF if done[l, c] else dx * dx + dy * dy
-            _k_smallest(w, distance[:m], rows, flags, best)
-            for s in range(k):
-                for c in range(w):
-                    index[i, s, c], valid[i, s, c] = rows[s, c], flags[s, c]
+            _k_smallest(w, distance[:m], index[i], valid[i], best)
+        _store(lo, w, robot, new_robot_pos)
+        _store(lo, w, objects, new_object_pos)
+        _store(lo, w, velocity, new_vel)
+        _store_rows(lo, w, p, new_phi)
+        _store_rows(lo, w, index, new_index)
+        _store_rows(lo, w, valid, new_valid)
         for c in range(w):
             b = lo + c
             r2[b], n_moving[b] = total[c], count[c]
             for i in range(n):
-                new_robot_pos[b, i, 0], new_robot_pos[b, i, 1] = robot[0, i, c], robot[1, i, c]
                 new_selection[b, i] = sel[i, c]
-                for l in range(m):
-                    new_phi[b, i, l] = p[i, l, c]
-                for s in range(k):
-                    new_index[b, i, s], new_valid[b, i, s] = index[i, s, c], valid[i, s, c]
             for l in range(m):
-                new_object_pos[b, l, 0], new_object_pos[b, l, 1] = (
-                    objects[0, l, c],
-                    objects[1, l, c],
-                )
-                new_vel[b, l, 0], new_vel[b, l, 1] = velocity[0, l, c], velocity[1, l, c]
                 new_delivered[b, l] = done[l, c]
         chunk_arrays = (robot, objects, velocity, p, index, valid)
         scratch = (rows, flags, distance[:n], best)
