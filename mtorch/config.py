@@ -628,6 +628,8 @@ class TrainConfig:
         if self.logger not in ("csv", "tensorboard", "wandb"):
             raise ValueError(f"logger={self.logger!r} must be csv, tensorboard or wandb")
         check_seeds(seed=self.seed, eval_seed=self.eval_seed)
+        if self.threads < 0:
+            raise ValueError(f"threads={self.threads!r} must be >= 0 (0: torch's default)")
         for name in ("eval_every", "checkpoint_every", "eval_trials", "eval_horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")

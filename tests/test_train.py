@@ -164,6 +164,7 @@ def test_bad_algo_key_fails(override):
         ("method=nearest", "only learned methods train"),
         ("seed=-1", "seed=-1"),
         ("eval_seed=-5", "eval_seed=-5"),
+        ("threads=-1", "threads=-1"),
     ],
 )
 def test_bad_algo_value_fails(override, match):
