@@ -57,6 +57,17 @@ def test_a_population_of_stochastic_actors_acts_as_each_mean_action_without_log_
     assert torch.equal(action[4:], alone[1].get(env.action_key))
 
 
+def test_a_population_refuses_a_network_it_cannot_stack_and_names_it():
+    from mtorch.modules.policy import make_stochastic_actor
+
+    env = TransportEnv(TransportConfig(n_robots=2, n_objects=3), num_envs=4, seed=1)
+    actor = make_stochastic_actor(env, 2, 16, stuck_clock=True)  # reads o_i and its stuck clock
+    params = torch.stack([TensorDict.from_module(actor.module[0].module)] * 2)
+    with pytest.raises(ValueError, match="ClockedNetwork"):
+        Population(actor, params, [4, 4])
+    assert not Population.fits([actor, actor])
+
+
 def test_es_perturbs_the_parameters_not_the_observation_scaling():
     cfg = compose_train(TINY_ES)
     env_cfg = cfg.method.env_config(cfg.env)

@@ -30,12 +30,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import ProbabilisticActor
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor
 from tqdm import tqdm
 
 from mtorch.config import EvalConfig, MethodConfig
 from mtorch.envs import TransportConfig, TransportEnv, advance
 from mtorch.modules import check_method, checkpoint_path, make_policy, read_checkpoint
+from mtorch.modules.actor import ObservationScale
 
 COLUMNS = [
     *("grid", "N", "M", "P", "method", "seed", "action", "trials"),
@@ -306,20 +307,43 @@ class BlockPolicy(TensorDictModuleBase):
 class Population(TensorDictModuleBase):
     """Parameter sets of one actor's network (a TensorDict of batch [S]: the training seeds of a
     learned method, or ES's perturbed actors) acting as one call on consecutive row groups of a
-    batch, ``counts[s]`` rows for set ``s``: the network runs ``torch.vmap``-ed over the sets
-    (each group padded to the largest), then ``actor``'s distribution head maps every row to its
-    action. Equal, bit for bit, to each actor on its own rows (tested), at the per-call cost of
-    one actor."""
+    batch, ``counts[s]`` rows for set ``s``: each layer of the network is one batched product
+    over the sets (each group padded to the largest), then ``actor``'s distribution head maps
+    every row to its action. Equal, bit for bit, to each actor on its own rows (tested), at the
+    per-call cost of one actor. The network must be the shipped actors' (:func:`mlp_layers`):
+    their products are those ``torch.vmap`` runs, without the swap of each set's parameters
+    into the module that costs vmap more than the products at a few hundred scenarios.
+    """
 
     def __init__(
         self, actor: TensorDictModuleBase, params: TensorDictBase, counts: list[int]
     ) -> None:
         super().__init__()
-        self.network = actor.module[0].module  # o_i -> distribution parameters
+        network = actor.module[0].module  # o_i -> distribution parameters
+        layers = mlp_layers(network)
+        if layers is None:
+            raise ValueError(
+                f"Population: the actor's network {network.__class__.__name__} is not an "
+                "ObservationScale followed by a shared, decentralised MultiAgentMLP"
+            )
         self.obs_key, self.param_key = actor.module[0].in_keys[0], actor.module[0].out_keys[0]
         self.head = copy.copy(actor.module[1])  # distribution parameters -> action, and
         self.head.return_log_prob = False  # not its log-probability, which only training reads
-        self.params = params
+        # views of params [S, ...], so that the sets' in-place changes are seen
+        self.shift, self.scale = (
+            params.get(("0", key))[:, None, None] for key in ("shift", "scale")
+        )
+        weights = params.get(("1", "params"))
+        self.layers = [  # x [S, rows·N, D] -> bias [S, 1, P] + x @ weight.T [S, D, P]
+            functools.partial(
+                torch.baddbmm,
+                weights.get((layer, "bias")).unsqueeze(1),
+                batch2=weights.get((layer, "weight")).transpose(1, 2),
+            )
+            if isinstance(layer, str)
+            else layer
+            for layer in layers
+        ]
         self.counts = list(counts)
         self.in_keys = list(actor.in_keys)
         self.out_keys = [k for k in actor.out_keys if k in [self.param_key, *self.head.out_keys]]
@@ -341,6 +365,7 @@ class Population(TensorDictModuleBase):
         heads = [(a.module[1].distribution_class, a.module[1].distribution_kwargs) for a in actors]
         return (
             len(first.module[0].in_keys) == 1
+            and mlp_layers(first.module[0].module) is not None
             and all(a.module[0].in_keys == first.module[0].in_keys for a in actors)
             and all(a.module[0].out_keys == first.module[0].out_keys for a in actors)
             and all(_same_structure(net, nets[0]) for net in nets)
@@ -359,17 +384,41 @@ class Population(TensorDictModuleBase):
                 ]
             )
 
-        def act(params, obs):
-            with params.to_module(self.network):
-                return self.network(obs)
-
-        out = torch.vmap(act)(self.params, padded)  # [S, top, N, P]
+        x = ((padded - self.shift) * self.scale).flatten(1, -2)  # [S, top·N, D]
+        for layer in self.layers:
+            x = layer(x)
+        out = x.unflatten(1, padded.shape[1:-1])  # [S, top, N, P]
         td.set(self.param_key, torch.cat([o[:n] for o, n in zip(out, self.counts, strict=True)]))
         return self.head(td)
 
     def keep(self, rows: torch.Tensor) -> None:
         """Only the ``rows`` (bool, [sum(counts)]) remain, in order."""
         self.counts = [int(r.sum()) for r in rows.split(self.counts)]
+
+
+def mlp_layers(network: torch.nn.Module) -> list[str | torch.nn.Module] | None:
+    """The layers of ``network`` when it is an :class:`ObservationScale` followed by a shared,
+    decentralised MultiAgentMLP of biased Linear layers and parameter-free activations (the
+    network of every shipped actor): each Linear as the key of its parameters in the MLP's,
+    each activation as itself. None for any other network."""
+    if not (
+        isinstance(network, torch.nn.Sequential)
+        and len(network) == 2
+        and isinstance(network[0], ObservationScale)
+        and isinstance(network[1], MultiAgentMLP)
+        and network[1].share_params
+        and not network[1].centralized
+    ):
+        return None
+    layers = []
+    for index, module in enumerate(network[1].get_stateful_net()):  # a copy: the layers' kinds
+        if isinstance(module, torch.nn.Linear) and module.bias is not None:
+            layers.append(str(index))
+        elif next(module.parameters(), None) is None:
+            layers.append(module)
+        else:
+            return None
+    return layers
 
 
 def _same_structure(a: TensorDictBase, b: TensorDictBase) -> bool:
